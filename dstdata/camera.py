@@ -1,0 +1,144 @@
+"""Pinhole camera maths: pure functions, no I/O.
+
+Conventions, stated once for the whole project:
+
+* intrinsics are in pixels of the stored image; **pixel centres sit at integer
+  coordinates**, so an image ``W × H`` covers ``[-0.5, W-0.5] × [-0.5, H-0.5]``;
+* resizing an image from ``W`` to ``W'`` scales by ``s = W'/W`` per axis and maps a pixel
+  coordinate ``u`` to ``s·(u + 0.5) − 0.5``; hence ``f' = s·f`` and ``c' = s·(c + 0.5) − 0.5``;
+* cropping at top-left pixel ``(x0, y0)`` shifts ``c' = c − x0``;
+* depth is z-depth along the optical axis in metres (not ray length);
+* camera frame is OpenCV's: x right, y down, z forward.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from dstdata.errors import IntrinsicsError, ShapeError
+from dstdata.types import Intrinsics
+
+__all__ = [
+    "affine_between",
+    "apply_affine",
+    "backproject",
+    "crop_intrinsics",
+    "equal_fov_crop_size",
+    "focal_from_fov",
+    "fov_deg",
+    "invert_affine",
+    "project",
+    "resize_intrinsics",
+]
+
+
+def fov_deg(focal_px: float, size_px: float) -> float:
+    """Field of view ``2·atan(size / (2·focal))`` in degrees."""
+    if focal_px <= 0:
+        raise IntrinsicsError(f"focal={focal_px!r} px, expected > 0")
+    return math.degrees(2.0 * math.atan(size_px / (2.0 * focal_px)))
+
+
+def focal_from_fov(fov_deg_value: float, size_px: float) -> float:
+    """Focal length in pixels that gives ``fov_deg_value`` degrees over ``size_px`` pixels."""
+    if not 0 < fov_deg_value < 180:
+        raise IntrinsicsError(f"fov={fov_deg_value!r}°, expected 0 < fov < 180")
+    return size_px / (2.0 * math.tan(math.radians(fov_deg_value) / 2.0))
+
+
+def resize_intrinsics(k: Intrinsics, width: int, height: int) -> Intrinsics:
+    """Intrinsics of ``k``'s image resized to ``width × height`` (each axis scaled separately).
+
+    >>> k = Intrinsics(100, 100, 49.5, 24.5, 100, 50)
+    >>> resize_intrinsics(k, 200, 100)
+    Intrinsics(fx=200.0, fy=200.0, cx=99.5, cy=49.5, width=200, height=100)
+    """
+    sx, sy = width / k.width, height / k.height
+    return Intrinsics(
+        fx=k.fx * sx,
+        fy=k.fy * sy,
+        cx=sx * (k.cx + 0.5) - 0.5,
+        cy=sy * (k.cy + 0.5) - 0.5,
+        width=width,
+        height=height,
+    )
+
+
+def crop_intrinsics(k: Intrinsics, x0: int, y0: int, width: int, height: int) -> Intrinsics:
+    """Intrinsics of the ``width × height`` window whose top-left pixel is ``(x0, y0)``.
+
+    The window may extend past the image (padding); only its size must be positive.
+
+    >>> crop_intrinsics(Intrinsics(100, 100, 49.5, 24.5, 100, 50), 10, 5, 80, 40)
+    Intrinsics(fx=100.0, fy=100.0, cx=39.5, cy=19.5, width=80, height=40)
+    """
+    return Intrinsics(k.fx, k.fy, k.cx - x0, k.cy - y0, width, height)
+
+
+def project(k: Intrinsics, points_cam: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Project ``(N, 3)`` camera-frame points (metres) to pixels.
+
+    Returns ``(uv, z)``: ``uv`` ``(N, 2)`` sub-pixel coordinates and ``z`` ``(N,)`` depths.
+    Points with ``z ≤ 0`` get ``uv = NaN``.
+    """
+    p = np.asarray(points_cam, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ShapeError(f"points have shape {p.shape}, expected (N, 3)", actual=p.shape)
+    z = p[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = k.fx * p[:, 0] / z + k.cx
+        v = k.fy * p[:, 1] / z + k.cy
+    uv = np.stack([u, v], axis=1)
+    uv[z <= 0] = np.nan
+    return uv, z
+
+
+def backproject(k: Intrinsics, uv: ArrayLike, depth: ArrayLike) -> NDArray[np.float64]:
+    """Lift ``(N, 2)`` pixel coordinates with z-depths ``(N,)`` (metres) to ``(N, 3)`` points."""
+    q = np.asarray(uv, dtype=np.float64)
+    z = np.asarray(depth, dtype=np.float64)
+    if q.ndim != 2 or q.shape[1] != 2 or z.shape != (q.shape[0],):
+        raise ShapeError(
+            f"uv {q.shape} and depth {z.shape}, expected (N, 2) and (N,)",
+            actual=(q.shape, z.shape),
+        )
+    x = (q[:, 0] - k.cx) / k.fx * z
+    y = (q[:, 1] - k.cy) / k.fy * z
+    return np.stack([x, y, z], axis=1)
+
+
+def affine_between(src: Intrinsics, dst: Intrinsics) -> NDArray[np.float64]:
+    """The 2×3 map of pixel coordinates ``p_dst = A · [p_src, 1]`` for two pinhole cameras
+    that share their optical centre and orientation: ``A = (K_dst · K_src⁻¹)[:2]``.
+
+    It scales by ``f_dst / f_src`` per axis and shifts so the principal points coincide.
+    Because both use integer pixel centres, ``A`` is what ``cv2.warpAffine`` expects.
+    """
+    ax, ay = dst.fx / src.fx, dst.fy / src.fy
+    return np.array(
+        [[ax, 0.0, dst.cx - ax * src.cx], [0.0, ay, dst.cy - ay * src.cy]], dtype=np.float64
+    )
+
+
+def apply_affine(a: ArrayLike, uv: ArrayLike) -> NDArray[np.float64]:
+    """Apply a 2×3 affine ``a`` to ``(N, 2)`` pixel coordinates."""
+    m = np.asarray(a, dtype=np.float64)
+    q = np.asarray(uv, dtype=np.float64)
+    if m.shape != (2, 3):
+        raise ShapeError(f"affine has shape {m.shape}, expected (2, 3)", actual=m.shape)
+    return q @ m[:, :2].T + m[:, 2]
+
+
+def invert_affine(a: ArrayLike) -> NDArray[np.float64]:
+    """Inverse of a 2×3 affine map."""
+    m = np.vstack([np.asarray(a, dtype=np.float64), [0.0, 0.0, 1.0]])
+    return np.linalg.inv(m)[:2]
+
+
+def equal_fov_crop_size(src: Intrinsics, dst: Intrinsics) -> tuple[float, float]:
+    """The source-image window ``(w, h)`` that spans the destination's field of view:
+    the paper's ``w_S→T = w_T·f_S/f_T`` (and the same for the height)."""
+    return dst.width * src.fx / dst.fx, dst.height * src.fy / dst.fy

@@ -1,0 +1,131 @@
+"""One error hierarchy for dstdata and dsttrain.
+
+::
+
+    DstDataError (Exception)
+    ├── InvalidValueError (ValueError)         a value outside its allowed range
+    │   ├── IntrinsicsError                    focal <= 0, NaN, principal point off the image
+    │   ├── PoseError                          not a rigid transform, non-unit quaternion
+    │   └── ShapeError                         an array of the wrong shape or dtype
+    ├── SourceError                            a dataset on disk cannot be read as it should
+    │   ├── MissingFileError (FileNotFoundError)
+    │   ├── CalibrationError                   missing or malformed calibration line/record
+    │   ├── CorruptFileError                   truncated scan, unreadable or wrongly sized image
+    │   └── PathEscapeError                    a record pointing outside the dataset root
+    ├── StoreError                             the store cannot be created, opened or written
+    │   ├── SchemaVersionError                 unknown format version (names found and supported)
+    │   ├── StoreExistsError (FileExistsError) refusing to replace without overwrite
+    │   ├── DomainNotFoundError (KeyError)
+    │   └── IncompleteStoreError               manifest missing: an interrupted write
+    ├── ValidationError                        validate found problems (carries the findings)
+    └── UsageError                             a command asked for something impossible
+
+Every message says the value, what was expected and, where there is one, the fix; errors
+about a frame name it as ``dataset/sequence/frame_key`` and the file it came from.  The CLI
+catches :class:`DstDataError` at the boundary, prints ``TypeName: message`` and exits 1.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "CalibrationError",
+    "CorruptFileError",
+    "DomainNotFoundError",
+    "DstDataError",
+    "IncompleteStoreError",
+    "IntrinsicsError",
+    "InvalidValueError",
+    "MissingFileError",
+    "PathEscapeError",
+    "PoseError",
+    "SchemaVersionError",
+    "ShapeError",
+    "SourceError",
+    "StoreError",
+    "StoreExistsError",
+    "UsageError",
+    "ValidationError",
+]
+
+
+class DstDataError(Exception):
+    """Root of every error this project raises on purpose."""
+
+
+class InvalidValueError(DstDataError, ValueError):
+    """A value outside the range the convention allows."""
+
+
+class IntrinsicsError(InvalidValueError):
+    """Camera intrinsics that cannot describe a pinhole camera of the stored image."""
+
+
+class PoseError(InvalidValueError):
+    """A pose that is not a rigid transform, or a quaternion that is not unit length."""
+
+
+class ShapeError(InvalidValueError):
+    """An array of the wrong shape or dtype.
+
+    Attributes ``actual`` and ``expected`` hold the two shapes (or dtypes) compared.
+    """
+
+    def __init__(self, message: str, *, actual: object = None, expected: object = None) -> None:
+        super().__init__(message)
+        self.actual = actual
+        self.expected = expected
+
+
+class SourceError(DstDataError):
+    """A dataset on disk that cannot be read as its format says."""
+
+
+class MissingFileError(SourceError, FileNotFoundError):
+    """A file the dataset layout or one of its records requires is absent."""
+
+
+class CalibrationError(SourceError):
+    """A calibration file or record that is missing a field or cannot be parsed."""
+
+
+class CorruptFileError(SourceError):
+    """A file that exists but is truncated, unreadable or of the wrong size."""
+
+
+class PathEscapeError(SourceError):
+    """A path in a record that resolves outside the dataset root."""
+
+
+class StoreError(DstDataError):
+    """The store cannot be created, opened or written."""
+
+
+class SchemaVersionError(StoreError):
+    """The store's format version is not one this library reads."""
+
+
+class StoreExistsError(StoreError, FileExistsError):
+    """The target exists and ``overwrite`` was not asked for."""
+
+
+class DomainNotFoundError(StoreError, KeyError):
+    """No domain of that name in the store."""
+
+    def __str__(self) -> str:  # KeyError quotes its message; keep it readable
+        return str(self.args[0]) if self.args else ""
+
+
+class IncompleteStoreError(StoreError):
+    """The store (or a domain) was never committed: an interrupted write.  Resume it."""
+
+
+class ValidationError(DstDataError):
+    """Validation found problems; ``findings`` holds them."""
+
+    def __init__(self, message: str, findings: list[object] | None = None) -> None:
+        super().__init__(message)
+        self.findings = findings or []
+
+
+class UsageError(DstDataError):
+    """A command or call that asks for something impossible (bad flag combination, size)."""
