@@ -3,3 +3,18 @@
 from __future__ import annotations
 
 __version__ = "0.1.0"
+
+from dstdata.store import Domain, DomainSpec, Store, create_store, open_store
+from dstdata.types import Frame, Intrinsics, Pose
+
+__all__ = [
+    "Domain",
+    "DomainSpec",
+    "Frame",
+    "Intrinsics",
+    "Pose",
+    "Store",
+    "__version__",
+    "create_store",
+    "open_store",
+]

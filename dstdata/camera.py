@@ -78,7 +78,9 @@ def crop_intrinsics(k: Intrinsics, x0: int, y0: int, width: int, height: int) ->
     return Intrinsics(k.fx, k.fy, k.cx - x0, k.cy - y0, width, height)
 
 
-def project(k: Intrinsics, points_cam: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def project(
+    k: Intrinsics, points_cam: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Project ``(N, 3)`` camera-frame points (metres) to pixels.
 
     Returns ``(uv, z)``: ``uv`` ``(N, 2)`` sub-pixel coordinates and ``z`` ``(N,)`` depths.

@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from dstdata.types import Intrinsics, Pose
 
-__all__ = ["CameraRender", "CameraSpec", "LidarScan", "LidarSpec", "Recording", "RecordedFrame"]
+__all__ = ["CameraRender", "CameraSpec", "LidarScan", "LidarSpec", "RecordedFrame", "Recording"]
 
 
 @dataclass(frozen=True)
@@ -113,5 +113,7 @@ class Recording:
         for c in self.cameras:
             if c.name == name:
                 return c
-        raise KeyError(f"recording {self.name!r} has no camera {name!r}; "
-                       f"it has {[c.name for c in self.cameras]}")
+        raise KeyError(
+            f"recording {self.name!r} has no camera {name!r}; "
+            f"it has {[c.name for c in self.cameras]}"
+        )

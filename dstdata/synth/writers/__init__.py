@@ -1,4 +1,4 @@
-"""Writers of each dataset's native on-disk layout, fed by :class:`~dstdata.synth.recording.Recording`.
+"""Writers of each dataset's native on-disk layout, fed by a ``Recording``.
 
 Every writer module exposes the same two functions:
 
@@ -32,7 +32,7 @@ __all__ = ["WRITERS", "RigPreset", "Writer", "get_writer"]
 
 @dataclass(frozen=True)
 class RigPreset:
-    """A dataset's native rig: cameras, LiDAR, frame rate (Hz), ego speed (m/s), camera height (m)."""
+    """A native rig: cameras, LiDAR, frame rate (Hz), ego speed (m/s), camera height (m)."""
 
     cameras: tuple[CameraSpec, ...]
     lidar: LidarSpec
@@ -67,4 +67,6 @@ def get_writer(fmt: str) -> ModuleType:
     try:
         return importlib.import_module(WRITERS[fmt])
     except KeyError:
-        raise UsageError(f"unknown synthetic format {fmt!r}; expected one of {sorted(WRITERS)}") from None
+        raise UsageError(
+            f"unknown synthetic format {fmt!r}; expected one of {sorted(WRITERS)}"
+        ) from None

@@ -1,0 +1,18 @@
+"""The store: Zarr v3 arrays and Arrow/Parquet frame tables, written by whole shards."""
+
+from dstdata.store.codecs import DEFAULT_CODECS
+from dstdata.store.layout import ARRAYS
+from dstdata.store.store import MANIFEST, Domain, Store, create_store, open_store
+from dstdata.store.writer import DomainSpec, DomainWriter
+
+__all__ = [
+    "ARRAYS",
+    "DEFAULT_CODECS",
+    "MANIFEST",
+    "Domain",
+    "DomainSpec",
+    "DomainWriter",
+    "Store",
+    "create_store",
+    "open_store",
+]

@@ -1,0 +1,101 @@
+"""Frames ↔ table rows, and the per-frame content checksum."""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+from numpy.typing import NDArray
+
+from dstdata.types import Frame, Intrinsics, Pose
+
+__all__ = ["frame_checksum", "frame_row", "link_neighbours", "row_intrinsics", "row_pose"]
+
+
+def frame_checksum(arrays: Mapping[str, NDArray[Any]]) -> str:
+    """sha256 over each array's C-order bytes, arrays taken in name order."""
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        h.update(name.encode())
+        h.update(np.ascontiguousarray(arrays[name]).tobytes())
+    return h.hexdigest()
+
+
+def frame_row(
+    frame: Frame, *, index: int, checksum: str, extra: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
+    """The frames-table row of ``frame`` stored at ``index`` (prev/next filled at commit)."""
+    k = frame.intrinsics
+    depth_valid = 0 if frame.depth is None else int(np.count_nonzero(frame.depth))
+    row: dict[str, Any] = {
+        "index": index,
+        "dataset": frame.dataset,
+        "camera": frame.camera,
+        "split": frame.split,
+        "sequence": frame.sequence,
+        "frame_key": frame.frame_key,
+        "timestamp_us": int(frame.timestamp_us),
+        "prev": -1,
+        "next": -1,
+        "width": k.width,
+        "height": k.height,
+        "fx": k.fx,
+        "fy": k.fy,
+        "cx": k.cx,
+        "cy": k.cy,
+        "fov_x_deg": k.fov_x_deg,
+        "fov_y_deg": k.fov_y_deg,
+        "camera_height_m": frame.camera_height_m,
+        "world_T_camera": (
+            None if frame.world_T_camera is None else frame.world_T_camera.matrix.ravel().tolist()
+        ),
+        "depth_kind": frame.depth_kind,
+        "depth_valid_count": depth_valid,
+        "source_files": list(frame.source_files),
+        "checksum": checksum,
+        "source_domain": None,
+        "source_frame": None,
+        "affine": None,
+    }
+    if extra:
+        unknown = set(extra) - set(row)
+        if unknown:
+            raise KeyError(f"extra columns {sorted(unknown)} are not in the frames schema")
+        row.update(extra)
+    return row
+
+
+def link_neighbours(table: pa.Table) -> pa.Table:
+    """Fill ``prev``/``next``: within each (sequence, camera), frames ordered by timestamp."""
+    n = table.num_rows
+    prev = np.full(n, -1, dtype=np.int64)
+    nxt = np.full(n, -1, dtype=np.int64)
+    seq = table.column("sequence").to_pylist()
+    cam = table.column("camera").to_pylist()
+    ts = table.column("timestamp_us").to_numpy()
+    groups: dict[tuple[str, str], list[int]] = {}
+    for i, key in enumerate(zip(seq, cam, strict=True)):
+        groups.setdefault(key, []).append(i)
+    for members in groups.values():
+        idx = np.asarray(members, dtype=np.int64)
+        idx = idx[np.argsort(ts[idx], kind="stable")]
+        prev[idx[1:]] = idx[:-1]
+        nxt[idx[:-1]] = idx[1:]
+    table = table.set_column(table.schema.get_field_index("prev"), "prev", pa.array(prev))
+    return table.set_column(table.schema.get_field_index("next"), "next", pa.array(nxt))
+
+
+def row_intrinsics(row: Mapping[str, Any]) -> Intrinsics:
+    return Intrinsics(row["fx"], row["fy"], row["cx"], row["cy"], row["width"], row["height"])
+
+
+def row_pose(row: Mapping[str, Any]) -> Pose | None:
+    m = row.get("world_T_camera")
+    return None if m is None else Pose(np.asarray(m, dtype=np.float64).reshape(4, 4))
+
+
+def rows_table(rows: Sequence[Mapping[str, Any]], schema: pa.Schema) -> pa.Table:
+    return pa.Table.from_pylist(list(rows), schema=schema)

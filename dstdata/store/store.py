@@ -1,0 +1,289 @@
+"""Opening and creating stores, and reading committed domains.
+
+A store is a folder (or fsspec URL) holding ``dst.json`` (the manifest, rewritten atomically;
+a domain exists once the manifest lists it), ``arrays.zarr/<domain>/<array>`` (Zarr v3) and
+``tables/<domain>.parquet`` (the frames table).  See ``docs/store-format.md``.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import logging
+import os
+from collections.abc import Iterator
+from typing import TYPE_CHECKING, Any
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+import zarr
+from numpy.typing import NDArray
+
+from dstdata import __version__
+from dstdata.errors import (
+    DomainNotFoundError,
+    IncompleteStoreError,
+    StoreError,
+    StoreExistsError,
+)
+from dstdata.store._fs import StoreLocation, sha256_hex
+from dstdata.store.rows import row_intrinsics, row_pose
+from dstdata.store.schema import FORMAT_NAME, FORMAT_VERSION, parse_format_version
+from dstdata.types import Frame, Intrinsics
+
+if TYPE_CHECKING:
+    from dstdata.store.writer import DomainSpec, DomainWriter
+
+__all__ = ["MANIFEST", "Domain", "Store", "create_store", "open_store"]
+
+log = logging.getLogger(__name__)
+
+MANIFEST = "dst.json"
+
+
+def _dumps(obj: Any) -> bytes:
+    return (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode()
+
+
+class Store:
+    """A store at a local path or fsspec URL.  Use :func:`open_store` / :func:`create_store`."""
+
+    def __init__(self, location: StoreLocation, manifest: dict[str, Any]) -> None:
+        self.location = location
+        self._manifest = manifest
+
+    # -- opening -----------------------------------------------------------------------
+    @classmethod
+    def open(cls, url: str | os.PathLike[str]) -> Store:
+        loc = StoreLocation.parse(url)
+        if not loc.exists(MANIFEST):
+            if loc.exists("arrays.zarr") or loc.exists("staging"):
+                raise IncompleteStoreError(
+                    f"{loc.url}: arrays exist but {MANIFEST} is missing; the store was never "
+                    "committed. Recreate it with create_store(..., overwrite=True)."
+                )
+            raise StoreError(f"{loc.url}: no dst store here ({MANIFEST} not found)")
+        try:
+            manifest = json.loads(loc.read_bytes(MANIFEST))
+        except json.JSONDecodeError as e:
+            raise StoreError(f"{loc.url}/{MANIFEST} is not valid JSON: {e}") from None
+        parse_format_version(manifest, f"{loc.url}/{MANIFEST}")
+        return cls(loc, manifest)
+
+    @classmethod
+    def create(cls, url: str | os.PathLike[str], *, overwrite: bool = False) -> Store:
+        loc = StoreLocation.parse(url)
+        if loc.exists(MANIFEST) and not overwrite:
+            return cls.open(url)
+        if overwrite:
+            for part in (MANIFEST, "arrays.zarr", "tables", "staging", "reports"):
+                loc.remove(part)
+        elif loc.exists("arrays.zarr"):
+            raise StoreExistsError(
+                f"{loc.url}: holds arrays but no {MANIFEST}; pass overwrite=True to replace it"
+            )
+        loc.fs.makedirs(loc.root, exist_ok=True)
+        zarr.open_group(loc.zarr_url(), mode="a")
+        manifest = {
+            "format": FORMAT_NAME,
+            "format_version": FORMAT_VERSION,
+            "created_by": f"dstdata {__version__}",
+            "domains": {},
+        }
+        loc.write_atomic(_dumps(manifest), MANIFEST)
+        return cls(loc, manifest)
+
+    # -- manifest ----------------------------------------------------------------------
+    @property
+    def url(self) -> str:
+        return self.location.url
+
+    @property
+    def manifest(self) -> dict[str, Any]:
+        return self._manifest
+
+    def reload(self) -> None:
+        self._manifest = json.loads(self.location.read_bytes(MANIFEST))
+
+    def _update_manifest(self, name: str, entry: dict[str, Any] | None) -> None:
+        self.reload()
+        if entry is None:
+            self._manifest["domains"].pop(name, None)
+        else:
+            self._manifest["domains"][name] = entry
+        self.location.write_atomic(_dumps(self._manifest), MANIFEST)
+
+    # -- domains -----------------------------------------------------------------------
+    @property
+    def domains(self) -> tuple[str, ...]:
+        """Names of the committed domains."""
+        return tuple(sorted(self._manifest["domains"]))
+
+    def pending_domains(self) -> tuple[str, ...]:
+        """Domains with a write in progress (staged, not committed)."""
+        return tuple(self.location.listdir("staging"))
+
+    def domain(self, name: str) -> Domain:
+        if name not in self._manifest["domains"]:
+            hint = ""
+            if name in self.pending_domains():
+                raise IncompleteStoreError(
+                    f"{self.url}: domain {name!r} is being written and was never committed; "
+                    "rerun the command that writes it to resume"
+                )
+            raise DomainNotFoundError(
+                f"{self.url}: no domain {name!r}; the store has {list(self.domains)}{hint}"
+            )
+        return Domain(self, name)
+
+    def __iter__(self) -> Iterator[Domain]:
+        return (self.domain(n) for n in self.domains)
+
+    def domain_writer(
+        self, name: str, spec: DomainSpec, *, overwrite: bool = False
+    ) -> DomainWriter:
+        """A writer for a new domain, or the resumption of an interrupted one."""
+        from dstdata.store.writer import DomainWriter
+
+        return DomainWriter.begin(self, name, spec, overwrite=overwrite)
+
+    def remove_domain(self, name: str) -> None:
+        """Uncommit (manifest first), then delete a domain's arrays, table and staging."""
+        self._update_manifest(name, None)
+        loc = self.location
+        loc.remove("arrays.zarr", name)
+        loc.remove("tables", f"{name}.parquet")
+        loc.remove("staging", name)
+        loc.remove("reports", f"{name}.json")
+
+    def __repr__(self) -> str:
+        return f"Store({self.url!r}, domains={list(self.domains)})"
+
+
+class Domain:
+    """Read access to one committed domain.
+
+    Pickles as ``(store url, name)``: safe to hand to worker processes, which reopen lazily.
+    """
+
+    def __init__(self, store: Store, name: str) -> None:
+        self.store = store
+        self.name = name
+        self.entry: dict[str, Any] = store.manifest["domains"][name]
+        self._frames: pa.Table | None = None
+        self._arrays: dict[str, Any] = {}
+        self._pid = os.getpid()
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {"url": self.store.url, "name": self.name}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        other = open_store(state["url"]).domain(state["name"])
+        self.__dict__.update(other.__dict__)
+
+    # -- metadata ----------------------------------------------------------------------
+    @property
+    def attrs(self) -> dict[str, Any]:
+        attrs: dict[str, Any] = self.entry["attrs"]
+        return attrs
+
+    @property
+    def array_names(self) -> tuple[str, ...]:
+        return tuple(sorted(self.entry["arrays"]))
+
+    @property
+    def canvas_size(self) -> tuple[int, int]:
+        """``(width, height)`` of every stored array plane."""
+        return int(self.attrs["canvas_width"]), int(self.attrs["canvas_height"])
+
+    def __len__(self) -> int:
+        return int(self.entry["n_frames"])
+
+    @property
+    def frames(self) -> pa.Table:
+        """The frames table (row ``i`` describes array index ``i``)."""
+        if self._frames is None:
+            data = self.store.location.read_bytes(self.entry["table"])
+            if sha256_hex(data) != self.entry["table_sha256"]:
+                raise StoreError(
+                    f"{self.store.url}: table {self.entry['table']} does not match the sha256 "
+                    "in the manifest; the store was modified outside dstdata"
+                )
+            self._frames = pq.read_table(io.BytesIO(data))
+        return self._frames
+
+    def row(self, index: int) -> dict[str, Any]:
+        self._check_index(index)
+        return {k: v[0] for k, v in self.frames.slice(index, 1).to_pydict().items()}
+
+    def intrinsics(self, index: int) -> Intrinsics:
+        return row_intrinsics(self.row(index))
+
+    # -- arrays ------------------------------------------------------------------------
+    def _check_index(self, index: int) -> None:
+        if not 0 <= index < len(self):
+            raise IndexError(f"domain {self.name!r}: index {index} outside [0, {len(self)})")
+
+    def array(self, name: str) -> Any:
+        """The Zarr array ``name`` (opened once per process)."""
+        if os.getpid() != self._pid:
+            self._arrays, self._pid = {}, os.getpid()
+        if name not in self._arrays:
+            if name not in self.entry["arrays"]:
+                raise KeyError(
+                    f"domain {self.name!r} has no array {name!r}; it has {list(self.array_names)}"
+                )
+            group = zarr.open_group(self.store.location.zarr_url(), mode="r")
+            self._arrays[name] = group[f"{self.name}/{name}"]
+        return self._arrays[name]
+
+    def read(self, array_name: str, index: int) -> NDArray[Any]:
+        """Array ``array_name`` at frame ``index``, the whole canvas ``(H, W[, C])``."""
+        self._check_index(index)
+        out: NDArray[Any] = self.array(array_name)[index]
+        return out
+
+    def read_frame(self, index: int) -> Frame:
+        """Frame ``index`` rebuilt as a :class:`Frame`, cropped to its real size."""
+        row = self.row(index)
+        k = row_intrinsics(row)
+        planes = {n: self.read(n, index)[: k.height, : k.width] for n in self.array_names}
+        depth = planes.get("depth")
+        return Frame(
+            image=planes["image"],
+            intrinsics=k,
+            dataset=row["dataset"],
+            sequence=row["sequence"],
+            frame_key=row["frame_key"],
+            camera=row["camera"],
+            timestamp_us=row["timestamp_us"],
+            depth=depth if row["depth_kind"] != "none" else None,
+            depth_kind=row["depth_kind"],
+            semantic=planes.get("semantic"),
+            instance=planes.get("instance"),
+            motion=planes.get("motion"),
+            world_T_camera=row_pose(row),
+            camera_height_m=row["camera_height_m"],
+            split=row["split"],
+            source_files=tuple(row["source_files"]),
+            extra={"valid": planes["valid"]} if "valid" in planes else {},
+        )
+
+    def report(self) -> dict[str, Any] | None:
+        """The error report stored with the domain (frames skipped at ingest), if any."""
+        path = self.entry.get("report")
+        return None if not path else json.loads(self.store.location.read_bytes(path))
+
+    def __repr__(self) -> str:
+        w, h = self.canvas_size
+        return f"Domain({self.name!r}, frames={len(self)}, canvas={w}x{h})"
+
+
+def open_store(url: str | os.PathLike[str]) -> Store:
+    """Open an existing store (local path or fsspec URL such as ``memory://name``)."""
+    return Store.open(url)
+
+
+def create_store(url: str | os.PathLike[str], *, overwrite: bool = False) -> Store:
+    """Create a store (or open it if it exists, unless ``overwrite`` asks to wipe it)."""
+    return Store.create(url, overwrite=overwrite)

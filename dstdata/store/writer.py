@@ -1,0 +1,301 @@
+"""Writing a domain by whole shards, resumably.
+
+Protocol (see ``docs/store-format.md``):
+
+1. :meth:`DomainWriter.begin` creates the Zarr arrays at full size and a plan
+   ``staging/<domain>/plan.json``; rerunning with the same plan resumes, a different plan is
+   refused.
+2. :meth:`DomainWriter.write_shard` writes every array's slice of one shard in one call, then
+   its table fragment ``staging/<domain>/shards/<i>.parquet`` through a temporary name: the
+   fragment is the shard's commit marker.  Shards can be written by different processes
+   (one writer per shard — two writers in one Zarr shard silently lose data).
+3. :meth:`DomainWriter.commit` joins the fragments into ``tables/<domain>.parquet``, links
+   ``prev``/``next``, and records the domain in ``dst.json`` last.
+
+A writer killed at any point leaves the store valid: the domain is simply not committed, and
+``validate`` reports it as incomplete with the shards still to write.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import logging
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import zarr
+from numpy.typing import NDArray
+
+from dstdata.errors import ShapeError, StoreError, StoreExistsError, UsageError
+from dstdata.store._fs import sha256_hex
+from dstdata.store.codecs import DEFAULT_CODECS, check_codec, zarr_compressors
+from dstdata.store.layout import ARRAYS
+from dstdata.store.rows import frame_checksum, frame_row, link_neighbours
+from dstdata.store.schema import frames_schema
+from dstdata.types import Frame
+
+if TYPE_CHECKING:
+    from dstdata.store.store import Domain, Store
+
+__all__ = ["DomainSpec", "DomainWriter"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class DomainSpec:
+    """What a domain will hold.
+
+    ``n_frames`` rows; every array plane is ``canvas_height × canvas_width``; ``arrays`` names
+    from :data:`dstdata.store.layout.ARRAYS` (``image`` always); shards of ``shard_frames``
+    consecutive frames; ``codecs`` per array (see :mod:`dstdata.store.codecs`); ``attrs``
+    recorded in the manifest and mirrored on the Zarr group (``kind`` = native|derived, …).
+    """
+
+    n_frames: int
+    canvas_width: int
+    canvas_height: int
+    arrays: tuple[str, ...] = ("image", "depth")
+    shard_frames: int = 16
+    codecs: Mapping[str, str] = field(default_factory=dict)
+    attrs: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.n_frames < 1:
+            raise UsageError(f"a domain needs at least one frame, got n_frames={self.n_frames}")
+        if self.canvas_width < 1 or self.canvas_height < 1:
+            raise UsageError(f"canvas {self.canvas_width}x{self.canvas_height} must be positive")
+        if self.shard_frames < 1:
+            raise UsageError(f"shard_frames={self.shard_frames}, expected ≥ 1")
+        unknown = set(self.arrays) - set(ARRAYS)
+        if unknown or "image" not in self.arrays:
+            raise UsageError(
+                f"arrays {list(self.arrays)}: expected 'image' plus any of {sorted(ARRAYS)}"
+            )
+        object.__setattr__(self, "arrays", tuple(sorted(set(self.arrays))))
+        codecs = {n: check_codec(self.codecs.get(n, DEFAULT_CODECS[n])) for n in self.arrays}
+        object.__setattr__(self, "codecs", codecs)
+        attrs = {"kind": "native", "depth_cap_m": None, **dict(self.attrs)}
+        attrs.update(canvas_width=self.canvas_width, canvas_height=self.canvas_height)
+        object.__setattr__(self, "attrs", attrs)
+
+    @property
+    def n_shards(self) -> int:
+        return -(-self.n_frames // self.shard_frames)
+
+    def shard_range(self, shard: int) -> range:
+        """Frame indices of ``shard``."""
+        lo = shard * self.shard_frames
+        return range(lo, min(lo + self.shard_frames, self.n_frames))
+
+    def to_json(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["arrays"] = list(self.arrays)
+        return json.loads(json.dumps(d, sort_keys=True))
+
+
+class DomainWriter:
+    """Writes one domain; get one from :meth:`Store.domain_writer`."""
+
+    def __init__(self, store: Store, name: str, spec: DomainSpec) -> None:
+        self.store = store
+        self.name = name
+        self.spec = spec
+        self._schema = frames_schema()
+        self._group: Any = None
+
+    # -- setup -------------------------------------------------------------------------
+    @classmethod
+    def begin(
+        cls, store: Store, name: str, spec: DomainSpec, *, overwrite: bool = False
+    ) -> DomainWriter:
+        loc = store.location
+        if not name or "/" in name or name.startswith("."):
+            raise UsageError(f"domain name {name!r}: expected a non-empty name without '/'")
+        if name in store.domains:
+            if not overwrite:
+                raise StoreExistsError(
+                    f"{store.url}: domain {name!r} exists; pass overwrite (--overwrite) to "
+                    "replace it"
+                )
+            store.remove_domain(name)
+        plan_path = ("staging", name, "plan.json")
+        if loc.exists(*plan_path):
+            old = json.loads(loc.read_bytes(*plan_path))
+            if old != spec.to_json():
+                if not overwrite:
+                    diff = sorted(k for k in old if old[k] != spec.to_json().get(k))
+                    raise StoreExistsError(
+                        f"{store.url}: an interrupted write of domain {name!r} used a different "
+                        f"plan (differs in {diff}); pass overwrite to start it again"
+                    )
+                store.remove_domain(name)
+        writer = cls(store, name, spec)
+        if not loc.exists(*plan_path):
+            writer._create_arrays()
+            loc.write_atomic(json.dumps(spec.to_json(), sort_keys=True).encode(), *plan_path)
+        else:
+            log.info(
+                "resuming domain %s: %d of %d shards done",
+                name,
+                spec.n_shards - len(writer.pending_shards()),
+                spec.n_shards,
+            )
+        return writer
+
+    def _create_arrays(self) -> None:
+        s = self.spec
+        root = zarr.open_group(self.store.location.zarr_url(), mode="a")
+        if self.name in root:
+            del root[self.name]
+        group = root.create_group(self.name, attributes=dict(s.attrs))
+        for name in s.arrays:
+            lay = ARRAYS[name]
+            plane = lay.frame_shape(s.canvas_height, s.canvas_width)
+            group.create_array(
+                name,
+                shape=(s.n_frames, *plane),
+                chunks=(1, *plane),
+                shards=(min(s.shard_frames, s.n_frames), *plane),
+                dtype=lay.dtype,
+                compressors=zarr_compressors(s.codecs[name], lay.dtype),
+                fill_value=lay.fill,
+                attributes={"unit": lay.unit, "codec": s.codecs[name]},
+            )
+
+    def _arrays(self) -> Any:
+        if self._group is None:
+            root = zarr.open_group(self.store.location.zarr_url(), mode="r+")
+            self._group = root[self.name]
+        return self._group
+
+    # -- shards ------------------------------------------------------------------------
+    def pending_shards(self) -> list[int]:
+        """Shards not yet committed, in order."""
+        done = set(self.store.location.listdir("staging", self.name, "shards"))
+        return [i for i in range(self.spec.n_shards) if f"{i:06d}.parquet" not in done]
+
+    def write_shard(
+        self,
+        shard: int,
+        frames: Sequence[Frame],
+        extra: Sequence[Mapping[str, Any]] | None = None,
+    ) -> None:
+        """Write every frame of ``shard`` (all of them, in index order) and commit the shard.
+
+        ``extra`` gives per-frame values for extra table columns (derived domains:
+        ``source_domain``, ``source_frame``, ``affine``).
+        """
+        s = self.spec
+        rng = s.shard_range(shard) if 0 <= shard < s.n_shards else range(0)
+        if not rng:
+            raise UsageError(f"domain {self.name!r}: shard {shard} outside [0, {s.n_shards})")
+        if len(frames) != len(rng) or (extra is not None and len(extra) != len(rng)):
+            raise ShapeError(
+                f"domain {self.name!r}: shard {shard} holds frames {rng.start}..{rng.stop - 1} "
+                f"({len(rng)} frames), got {len(frames)}"
+            )
+        blocks = {n: self._block(n, frames) for n in s.arrays}
+        group = self._arrays()
+        for name, block in blocks.items():
+            group[name][rng.start : rng.stop] = block
+        rows = []
+        for j, (i, frame) in enumerate(zip(rng, frames, strict=True)):
+            checksum = frame_checksum({n: b[j] for n, b in blocks.items()})
+            rows.append(
+                frame_row(
+                    frame, index=i, checksum=checksum, extra=None if extra is None else extra[j]
+                )
+            )
+        buf = io.BytesIO()
+        pq.write_table(pa.Table.from_pylist(rows, schema=self._schema), buf)
+        self.store.location.write_atomic(
+            buf.getvalue(), "staging", self.name, "shards", f"{shard:06d}.parquet"
+        )
+
+    def _block(self, name: str, frames: Sequence[Frame]) -> NDArray[Any]:
+        s, lay = self.spec, ARRAYS[name]
+        plane = lay.frame_shape(s.canvas_height, s.canvas_width)
+        block = np.full((len(frames), *plane), lay.fill, dtype=lay.dtype)
+        for j, f in enumerate(frames):
+            data = _frame_plane(f, name)
+            if data is None:
+                continue
+            h, w = data.shape[:2]
+            if h > s.canvas_height or w > s.canvas_width:
+                raise ShapeError(
+                    f"frame {f.name}: {name} is {w}x{h}, larger than the domain canvas "
+                    f"{s.canvas_width}x{s.canvas_height}",
+                    actual=(h, w),
+                    expected=(s.canvas_height, s.canvas_width),
+                )
+            block[j, :h, :w] = data
+        return block
+
+    # -- commit ------------------------------------------------------------------------
+    def commit(self, *, report: Mapping[str, Any] | None = None) -> Domain:
+        """Join the shard fragments into the table and record the domain in the manifest."""
+        pending = self.pending_shards()
+        if pending:
+            raise StoreError(
+                f"domain {self.name!r}: cannot commit, shards {pending[:10]} "
+                f"({len(pending)} of {self.spec.n_shards}) are not written yet"
+            )
+        loc = self.store.location
+        parts = [
+            pq.read_table(
+                io.BytesIO(loc.read_bytes("staging", self.name, "shards", f"{i:06d}.parquet"))
+            )
+            for i in range(self.spec.n_shards)
+        ]
+        table = link_neighbours(pa.concat_tables(parts).cast(self._schema))
+        index = table.column("index").to_numpy()
+        if not np.array_equal(index, np.arange(self.spec.n_frames)):
+            raise StoreError(f"domain {self.name!r}: staged rows do not cover 0..n-1 in order")
+        buf = io.BytesIO()
+        pq.write_table(table, buf)
+        data = buf.getvalue()
+        table_path = f"tables/{self.name}.parquet"
+        loc.write_atomic(data, table_path)
+        report_path = None
+        if report is not None:
+            report_path = f"reports/{self.name}.json"
+            loc.write_atomic(json.dumps(report, indent=2, sort_keys=True).encode(), report_path)
+        entry = {
+            "n_frames": self.spec.n_frames,
+            "shard_frames": self.spec.shard_frames,
+            "table": table_path,
+            "table_sha256": sha256_hex(data),
+            "arrays": {
+                n: {
+                    "dtype": ARRAYS[n].dtype.name,
+                    "shape": [
+                        self.spec.n_frames,
+                        *ARRAYS[n].frame_shape(self.spec.canvas_height, self.spec.canvas_width),
+                    ],
+                    "codec": self.spec.codecs[n],
+                }
+                for n in self.spec.arrays
+            },
+            "attrs": dict(self.spec.attrs),
+            "report": report_path,
+        }
+        self.store._update_manifest(self.name, entry)
+        loc.remove("staging", self.name)
+        log.info("committed domain %s (%d frames)", self.name, self.spec.n_frames)
+        return self.store.domain(self.name)
+
+
+def _frame_plane(frame: Frame, name: str) -> NDArray[Any] | None:
+    if name == "image":
+        return frame.image
+    if name in ("depth", "semantic", "instance", "motion"):
+        arr: NDArray[Any] | None = getattr(frame, name)
+        return arr
+    value = frame.extra.get(name)
+    return None if value is None else np.asarray(value)
