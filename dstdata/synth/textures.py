@@ -1,0 +1,282 @@
+"""Procedural, deterministic, high-frequency textures and the material shader of the world.
+
+Textures are periodic greyscale tiles (``TILE × TILE`` float32) generated from a seed and
+mip-mapped; a surface is textured by sampling its tile at the hit point's *surface*
+coordinates in metres (``uv`` from :mod:`dstdata.synth.raycast`), so a surface point has the
+same colour in every frame: what a photometric loss needs.  Sampling is trilinear (bilinear in
+two mip levels chosen from the pixel's footprint on the surface), which keeps distant surfaces
+free of aliasing shimmer between frames.
+
+Colours are float RGB in ``[0, 1]`` until :func:`to_uint8`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["TILE", "Material", "MipTile", "TextureBank", "shade", "sky_colour", "to_uint8"]
+
+#: Texels per tile side (a power of two, so the mip pyramid halves down to 1×1).
+TILE = 256
+
+F32 = NDArray[np.float32]
+F64 = NDArray[np.float64]
+
+#: Unit vector towards the sun (world frame, z up) and the ambient share of the lighting.
+SUN = np.array([-0.35, 0.45, 0.82]) / np.linalg.norm([-0.35, 0.45, 0.82])
+AMBIENT = 0.55
+
+
+class Material(IntEnum):
+    """What a surface is made of; picks the texture recipe in :func:`shade`."""
+
+    ASPHALT = 0
+    SIDEWALK = 1
+    BRICK = 2
+    PLASTER = 3
+    PANEL = 4
+    ROOF = 5
+    CAR_PAINT = 6
+    GLASS = 7
+    TYRE = 8
+    CARGO = 9
+    METAL = 10
+
+
+@dataclass(frozen=True, eq=False)
+class MipTile:
+    """A periodic tile and its mip pyramid, flattened into one array.
+
+    ``data`` (sum of level sizes²,) float32; ``offsets``/``sizes`` (L,) int64 per level;
+    ``period_m`` the metres one tile spans along the surface's ``s`` and ``t``.
+    """
+
+    data: F32
+    offsets: NDArray[np.int64]
+    sizes: NDArray[np.int64]
+    period_m: tuple[float, float]
+
+    @classmethod
+    def from_tile(cls, tile: NDArray[np.floating], period_m: tuple[float, float]) -> MipTile:
+        """Build the pyramid of a square power-of-two ``tile`` by 2×2 averaging."""
+        level = np.asarray(tile, dtype=np.float64)
+        levels = [level]
+        while level.shape[0] > 1:
+            level = 0.25 * (level[0::2, 0::2] + level[1::2, 0::2] + level[0::2, 1::2]
+                            + level[1::2, 1::2])
+            levels.append(level)
+        sizes = np.array([lv.shape[0] for lv in levels], dtype=np.int64)
+        offsets = np.concatenate([[0], np.cumsum(sizes**2)[:-1]]).astype(np.int64)
+        data = np.concatenate([lv.ravel() for lv in levels]).astype(np.float32)
+        return cls(data, offsets, sizes, (float(period_m[0]), float(period_m[1])))
+
+    def _bilinear(self, s: F64, t: F64, level: NDArray[np.int64]) -> F32:
+        n = self.sizes[level]
+        u = s * (n / self.period_m[0]) - 0.5
+        v = t * (n / self.period_m[1]) - 0.5
+        x0 = np.floor(u)
+        y0 = np.floor(v)
+        fx = (u - x0).astype(np.float32)
+        fy = (v - y0).astype(np.float32)
+        xi = x0.astype(np.int64) % n
+        yi = y0.astype(np.int64) % n
+        x1 = (xi + 1) % n
+        y1 = (yi + 1) % n
+        base = self.offsets[level]
+        r0 = base + yi * n
+        r1 = base + y1 * n
+        d = self.data
+        top = d[r0 + xi] * (1 - fx) + d[r0 + x1] * fx
+        bot = d[r1 + xi] * (1 - fx) + d[r1 + x1] * fx
+        out: F32 = top * (1 - fy) + bot * fy
+        return out
+
+    def sample(self, s: F64, t: F64, footprint_m: F64) -> F32:
+        """Trilinear sample at surface coordinates ``s, t`` (N,) metres for pixels whose
+        footprint on the surface is ``footprint_m`` (N,) metres."""
+        texel = math.sqrt(self.period_m[0] * self.period_m[1]) / float(self.sizes[0])
+        lod = np.log2(np.maximum(footprint_m, 1e-9) / texel)
+        lod = np.clip(lod, 0.0, float(len(self.sizes) - 1))
+        l0 = np.floor(lod).astype(np.int64)
+        l1 = np.minimum(l0 + 1, len(self.sizes) - 1)
+        w = (lod - l0).astype(np.float32)
+        a = self._bilinear(s, t, l0)
+        b = self._bilinear(s, t, l1)
+        out: F32 = a * (1 - w) + b * w
+        return out
+
+
+def fractal_noise(rng: np.random.Generator, size: int = TILE, beta: float = 1.0) -> F64:
+    """Periodic ``1/f^beta`` noise tile ``(size, size)``, zero mean, unit standard deviation."""
+    white = rng.standard_normal((size, size))
+    spec = np.fft.rfft2(white)
+    fy = np.fft.fftfreq(size)[:, None] * size
+    fx = np.fft.rfftfreq(size)[None, :] * size
+    f = np.hypot(fx, fy)
+    f[0, 0] = 1.0
+    amp = f**-beta
+    amp[0, 0] = 0.0
+    out = np.fft.irfft2(spec * amp, s=(size, size))
+    out -= out.mean()
+    return np.asarray(out / max(float(out.std()), 1e-12))
+
+
+def _grid(size: int) -> tuple[F64, F64]:
+    c = (np.arange(size) + 0.5) / size
+    return np.meshgrid(c, c)  # (x, y) in [0, 1), x along s (columns), y along t (rows)
+
+
+def _windows(size: int, s0: float, s1: float, t0: float, t1: float, frame: float) -> tuple[F64, F64]:
+    """Window mask (1 = glass) and frame mask of one window per tile, tile-relative extents."""
+    x, y = _grid(size)
+    glass = ((x > s0) & (x < s1) & (y > t0) & (y < t1)).astype(np.float64)
+    outer = ((x > s0 - frame) & (x < s1 + frame) & (y > t0 - frame) & (y < t1 + frame))
+    return glass, outer.astype(np.float64) - glass
+
+
+def _brick(rng: np.random.Generator, size: int, nx: int, ny: int) -> F64:
+    x, y = _grid(size)
+    row = np.floor(y * ny).astype(np.int64)
+    xs = x * nx + 0.5 * (row % 2)
+    col = np.floor(xs).astype(np.int64) % nx
+    shade_per = rng.uniform(-0.18, 0.18, size=(ny, nx))[row, col]
+    fx, fy = xs - np.floor(xs), y * ny - row
+    mortar = (fx < 0.06) | (fy < 0.12)
+    out = 0.75 + shade_per + 0.08 * fractal_noise(rng, size, 0.6)
+    return np.where(mortar, 0.45 + 0.05 * fractal_noise(rng, size, 0.5), out)
+
+
+@dataclass(frozen=True, eq=False)
+class TextureBank:
+    """All tiles of one world, generated from its seed."""
+
+    tiles: dict[str, MipTile]
+
+    @classmethod
+    def generate(cls, seed: int) -> TextureBank:
+        """Deterministic for ``seed`` (independent of the world layout's random stream)."""
+        rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x7E7]))
+        n = TILE
+        t: dict[str, MipTile] = {}
+        # Ground: asphalt grain (4 m tile, 1.6 cm texels) with sparse light chips.
+        grain = 0.7 * fractal_noise(rng, n, 0.75) + 0.5 * (rng.random((n, n)) > 0.93)
+        t["asphalt"] = MipTile.from_tile(grain, (4.0, 4.0))
+        # Paving slabs 0.5 m with joints, per-slab brightness, grain.
+        x, y = _grid(n)
+        slab = rng.uniform(-0.6, 0.6, size=(4, 4))[np.floor(y * 4).astype(int),
+                                                    np.floor(x * 4).astype(int)]
+        joint = ((x * 4) % 1 < 0.04) | ((y * 4) % 1 < 0.04)
+        pav = np.where(joint, -2.0, slab + 0.5 * fractal_noise(rng, n, 0.8))
+        t["paving"] = MipTile.from_tile(pav, (2.0, 2.0))
+        # Facades: one window per tile (window pitch × floor height).
+        glass, frame = _windows(n, 0.28, 0.72, 0.3, 0.78, 0.03)
+        wall = _brick(rng, n, 12, 40)
+        t["brick"] = MipTile.from_tile(np.where(frame > 0, 0.35, wall), (3.0, 3.2))
+        t["brick_glass"] = MipTile.from_tile(glass, (3.0, 3.2))
+        glass, frame = _windows(n, 0.2, 0.8, 0.25, 0.8, 0.025)
+        plaster = 0.8 + 0.07 * fractal_noise(rng, n, 1.1) + 0.04 * fractal_noise(rng, n, 0.4)
+        t["plaster"] = MipTile.from_tile(np.where(frame > 0, 0.95, plaster), (3.6, 3.0))
+        t["plaster_glass"] = MipTile.from_tile(glass, (3.6, 3.0))
+        glass, frame = _windows(n, 0.06, 0.94, 0.15, 0.85, 0.02)
+        seams = ((x * 2) % 1 < 0.015) | ((y * 3) % 1 < 0.02)
+        panel = np.where(seams, 0.45, 0.72 + 0.06 * fractal_noise(rng, n, 0.9))
+        t["panel"] = MipTile.from_tile(np.where(frame > 0, 0.3, panel), (2.4, 3.6))
+        t["panel_glass"] = MipTile.from_tile(glass, (2.4, 3.6))
+        # Generic noise at several scales, glass reflections, cargo ribs, clouds.
+        t["fine"] = MipTile.from_tile(fractal_noise(rng, n, 0.9), (2.0, 2.0))
+        t["coarse"] = MipTile.from_tile(fractal_noise(rng, n, 1.3), (24.0, 24.0))
+        ribs = np.where((x * 12) % 1 < 0.2, -1.5, 0.4) + 0.4 * fractal_noise(rng, n, 0.8)
+        t["ribs"] = MipTile.from_tile(ribs, (3.6, 3.6))
+        t["clouds"] = MipTile.from_tile(fractal_noise(rng, n, 1.6), (1.0, 1.0))
+        return cls(t)
+
+
+def _lambert(normal: F64) -> F32:
+    return (AMBIENT + (1.0 - AMBIENT) * np.maximum(normal @ SUN, 0.0)).astype(np.float32)
+
+
+def shade(
+    bank: TextureBank,
+    material: NDArray[np.integer],
+    tint: F32,
+    uv: F64,
+    normal: F64,
+    footprint_m: F64,
+    paint: F32,
+) -> F32:
+    """Colour of surface hits: ``(N, 3)`` float32 RGB in ``[0, 1]``.
+
+    ``material`` (N,) :class:`Material` values; ``tint`` (N, 3) float32 base colour;
+    ``uv`` (N, 2) surface coordinates (metres); ``normal`` (N, 3) unit world normals;
+    ``footprint_m`` (N,) pixel footprint on the surface (metres); ``paint`` (N,) lane-marking
+    coverage in ``[0, 1]`` (road only).
+    """
+    n = len(material)
+    out = np.zeros((n, 3), dtype=np.float32)
+    tiles = bank.tiles
+    for mat in np.unique(material):
+        idx = np.flatnonzero(material == mat)
+        s, t, fp = uv[idx, 0], uv[idx, 1], footprint_m[idx]
+        base = tint[idx]
+        m = Material(int(mat))
+        if m is Material.ASPHALT:
+            g = tiles["asphalt"].sample(s, t, fp)
+            c = tiles["coarse"].sample(s, t, fp)
+            lum = (1.0 + 0.16 * g + 0.06 * c)[:, None]
+            p = paint[idx, None]
+            col = base * lum * (1 - p) + np.float32(0.86) * (1.0 + 0.04 * g[:, None]) * p
+        elif m is Material.SIDEWALK:
+            col = base * (1.0 + 0.07 * tiles["paving"].sample(s, t, fp))[:, None]
+        elif m in (Material.BRICK, Material.PLASTER, Material.PANEL):
+            key = m.name.lower()
+            wall = tiles[key].sample(s, t, fp)[:, None]
+            gl = tiles[key + "_glass"].sample(s, t, fp)[:, None]
+            refl = 0.16 + 0.07 * tiles["coarse"].sample(s * 3.0, t * 3.0, fp * 3.0)[:, None]
+            glass_col = np.array([0.55, 0.7, 0.95], dtype=np.float32) * refl
+            col = base * wall * (1 - gl) + glass_col * gl
+        elif m is Material.ROOF:
+            col = base * (0.8 + 0.12 * tiles["fine"].sample(s, t, fp))[:, None]
+        elif m is Material.CAR_PAINT:
+            f = tiles["fine"].sample(s, t, fp)
+            col = base * (1.0 + 0.07 * f + 0.05 * tiles["coarse"].sample(s * 8, t * 8, fp * 8))[
+                :, None
+            ]
+        elif m is Material.GLASS:
+            col = base * (1.0 + 0.35 * tiles["coarse"].sample(s * 6, t * 6, fp * 6))[:, None]
+        elif m is Material.TYRE:
+            col = base * (1.0 + 0.3 * tiles["fine"].sample(s, t, fp))[:, None]
+        elif m is Material.CARGO:
+            col = base * (1.0 + 0.1 * tiles["ribs"].sample(s, t, fp))[:, None]
+        else:  # METAL
+            col = base * (1.0 + 0.12 * tiles["fine"].sample(s * 2, t, fp * 2))[:, None]
+        out[idx] = col * _lambert(normal[idx])[:, None]
+    return out
+
+
+def sky_colour(bank: TextureBank, dirs: F64, pixel_angle: float) -> F32:
+    """Sky seen along unit world directions ``dirs`` (N, 3): a gradient from a pale horizon to
+    a blue zenith with clouds that depend on direction only (the sky is at infinity)."""
+    el = np.arcsin(np.clip(dirs[:, 2], -1.0, 1.0))
+    az = np.arctan2(dirs[:, 1], dirs[:, 0])
+    h = np.clip(el / (0.5 * np.pi), 0.0, 1.0).astype(np.float32)[:, None] ** 0.5
+    horizon = np.array([0.78, 0.84, 0.9], dtype=np.float32)
+    zenith = np.array([0.32, 0.5, 0.82], dtype=np.float32)
+    col = horizon * (1 - h) + zenith * h
+    # Clouds on a pseudo dome: s along azimuth, t along the tangent of the elevation.
+    scale = 0.6
+    s = az * scale
+    t = np.tan(np.clip(el, 0.02, 1.4)) * scale
+    fp = np.full(len(dirs), pixel_angle * scale)
+    c = bank.tiles["clouds"].sample(s, t, fp)
+    cover = np.clip((c - 0.3) * 0.6, 0.0, 0.75).astype(np.float32)[:, None]
+    return col * (1 - cover) + np.float32(0.96) * cover
+
+
+def to_uint8(rgb: F32) -> NDArray[np.uint8]:
+    """Float RGB in ``[0, 1]`` → uint8 (rounded, clipped)."""
+    return np.clip(rgb * 255.0 + 0.5, 0.0, 255.0).astype(np.uint8)

@@ -1,0 +1,562 @@
+"""The procedural driving world: analytic primitives, exact ground truth, any pinhole camera.
+
+World frame: z up, the road runs along +x, y to the left, the road surface is ``z = 0``.
+A world is a list of primitives — the ground plane (road between ``|y| < road half width``
+with lane markings, sidewalk outside), axis-aligned boxes (buildings, vehicle parts) and
+vertical cylinders (poles) — plus a texture bank; the sky is what no ray hits.
+Vehicles (boxes sharing an instance id) may move at a constant velocity; with ``wrap_x`` set
+they wrap around the world's x range, so traffic density stays constant over long drives.
+
+:meth:`World.generate` lays out a street deterministically from a seed;
+:meth:`World.render` gives RGB, exact z-depth, Cityscapes trainIds and instance ids of a
+camera; :meth:`World.scan` gives a multi-beam LiDAR sweep.  Everything is a pure function of
+the world, the pose and the time ``t_s`` (seconds on the world's clock).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dstdata.errors import InvalidValueError
+from dstdata.synth import raycast as rc
+from dstdata.synth.recording import CameraSpec, LidarSpec
+from dstdata.synth.textures import Material, TextureBank, shade, sky_colour, to_uint8
+from dstdata.types import Pose
+
+__all__ = [
+    "BUILDING",
+    "CAR",
+    "POLE",
+    "ROAD",
+    "SIDEWALK",
+    "SKY",
+    "TRUCK",
+    "Box",
+    "LaneLine",
+    "Pole",
+    "RayHits",
+    "Road",
+    "World",
+]
+
+log = logging.getLogger(__name__)
+
+# Cityscapes trainIds.
+ROAD, SIDEWALK, BUILDING, POLE, SKY, CAR, TRUCK = 0, 1, 2, 5, 10, 13, 14
+
+F64 = NDArray[np.float64]
+_BLOCK_RAYS = 1 << 18
+_LIDAR_INTENSITY = {ROAD: 0.12, SIDEWALK: 0.22, BUILDING: 0.35, POLE: 0.55, CAR: 0.45,
+                    TRUCK: 0.5}
+
+
+@dataclass(frozen=True)
+class Box:
+    """An axis-aligned box from ``lo`` to ``hi`` (world metres at ``t = 0``).
+
+    ``semantic`` trainId; ``material`` a :class:`~dstdata.synth.textures.Material`;
+    ``colour`` base RGB in ``[0, 1]``; ``instance`` vehicle id (0 = none); ``velocity``
+    m/s (boxes of one instance must share it); ``roof`` the material of its top face
+    (``None`` = same as the sides).
+    """
+
+    lo: tuple[float, float, float]
+    hi: tuple[float, float, float]
+    semantic: int = BUILDING
+    material: int = Material.PLASTER
+    colour: tuple[float, float, float] = (0.7, 0.65, 0.6)
+    instance: int = 0
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    roof: int | None = None
+
+    def __post_init__(self) -> None:
+        if len(self.lo) != 3 or len(self.hi) != 3 or not all(
+            math.isfinite(a) and math.isfinite(b) and a < b for a, b in zip(self.lo, self.hi)
+        ):
+            raise InvalidValueError(
+                f"Box lo={self.lo} hi={self.hi}: expected finite 3-vectors with lo < hi on "
+                "every axis"
+            )
+
+
+@dataclass(frozen=True)
+class Pole:
+    """A vertical cylinder of ``radius`` metres standing on the road plane at ``(x, y)``."""
+
+    x: float
+    y: float
+    radius: float = 0.12
+    height: float = 6.0
+    colour: tuple[float, float, float] = (0.5, 0.5, 0.52)
+
+
+@dataclass(frozen=True)
+class LaneLine:
+    """A painted line along x at lateral position ``y`` (m), ``width`` (m); dashed with
+    ``dash`` metres of paint every ``period`` metres (``period = 0``: solid)."""
+
+    y: float
+    width: float = 0.15
+    dash: float = 3.0
+    period: float = 0.0
+
+
+@dataclass(frozen=True)
+class Road:
+    """The ground: road where ``|y| < half_width`` (trainId 0, lane markings count as road),
+    sidewalk elsewhere (trainId 1)."""
+
+    half_width: float = 9.5
+    lines: tuple[LaneLine, ...] = ()
+    asphalt: tuple[float, float, float] = (0.3, 0.3, 0.31)
+    sidewalk: tuple[float, float, float] = (0.62, 0.6, 0.57)
+
+
+@dataclass(frozen=True, eq=False)
+class RayHits:
+    """What rays hit: ``distance`` (N,) float64 metres along the unit direction (inf = miss);
+    ``semantic`` (N,) uint8 trainId (10 = sky/miss); ``instance`` (N,) uint16 (0 = none);
+    ``point_world`` (N, 3) float64 (NaN on a miss); plus the raw :class:`raycast.Hits`
+    (``raw``: primitive kind/index, normals, surface coordinates) for shading."""
+
+    distance: F64
+    semantic: NDArray[np.uint8]
+    instance: NDArray[np.uint16]
+    point_world: F64
+    raw: rc.Hits
+
+
+@dataclass(frozen=True, eq=False)
+class World:
+    """A scene: ground (``road``; ``None`` = no ground plane), ``boxes``, ``poles``.
+
+    ``seed`` seeds the textures; ``wrap_x`` ``(x_min, x_max)`` makes moving vehicles wrap
+    around that x range; ``ego_lane_y`` is where :func:`dstdata.synth.drive.record_drive`
+    drives.  Construct directly for hand-made test scenes, or with :meth:`generate`.
+    """
+
+    boxes: tuple[Box, ...] = ()
+    poles: tuple[Pole, ...] = ()
+    road: Road | None = field(default_factory=Road)
+    seed: int = 0
+    wrap_x: tuple[float, float] | None = None
+    ego_lane_y: float = -1.75
+    textures: TextureBank = field(init=False, repr=False)
+    _lo: F64 = field(init=False, repr=False)
+    _hi: F64 = field(init=False, repr=False)
+    _vel: F64 = field(init=False, repr=False)
+    _anchor: F64 = field(init=False, repr=False)
+    _cyl: F64 = field(init=False, repr=False)
+    _sem: NDArray[np.uint8] = field(init=False, repr=False)
+    _inst: NDArray[np.uint16] = field(init=False, repr=False)
+    _mat: NDArray[np.int16] = field(init=False, repr=False)
+    _roof: NDArray[np.int16] = field(init=False, repr=False)
+    _col: NDArray[np.float32] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        boxes = tuple(self.boxes)
+        poles = tuple(self.poles)
+        object.__setattr__(self, "boxes", boxes)
+        object.__setattr__(self, "poles", poles)
+        set_ = object.__setattr__
+        set_(self, "textures", TextureBank.generate(self.seed))
+        set_(self, "_lo", np.array([b.lo for b in boxes], dtype=np.float64).reshape(-1, 3))
+        set_(self, "_hi", np.array([b.hi for b in boxes], dtype=np.float64).reshape(-1, 3))
+        set_(self, "_vel", np.array([b.velocity for b in boxes], dtype=np.float64).reshape(-1, 3))
+        set_(self, "_sem", np.array([b.semantic for b in boxes], dtype=np.uint8))
+        set_(self, "_inst", np.array([b.instance for b in boxes], dtype=np.uint16))
+        set_(self, "_mat", np.array([b.material for b in boxes], dtype=np.int16))
+        set_(self, "_roof", np.array([b.material if b.roof is None else b.roof for b in boxes],
+                                     dtype=np.int16))
+        set_(self, "_col", np.array([b.colour for b in boxes], dtype=np.float32).reshape(-1, 3))
+        # Each instance moves (and wraps) as one: anchor = its lowest x at t = 0.
+        anchor = self._lo[:, 0].copy()
+        for inst in np.unique(self._inst[self._inst > 0]):
+            m = self._inst == inst
+            if not np.all(self._vel[m] == self._vel[m][0]):
+                raise InvalidValueError(
+                    f"vehicle instance {int(inst)}: its boxes have different velocities "
+                    f"{self._vel[m].tolist()}; expected one velocity per instance"
+                )
+            anchor[m] = self._lo[m, 0].min()
+        set_(self, "_anchor", anchor)
+        set_(self, "_cyl", np.array([[p.x, p.y, p.radius, 0.0, p.height] for p in poles],
+                                    dtype=np.float64).reshape(-1, 5))
+        if self.wrap_x is not None and not self.wrap_x[0] < self.wrap_x[1]:
+            raise InvalidValueError(f"World wrap_x={self.wrap_x}, expected (x_min, x_max) with "
+                                    "x_min < x_max")
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def generate(
+        cls,
+        seed: int,
+        *,
+        length_m: float = 400.0,
+        n_parked: int = 30,
+        n_moving: int = 12,
+    ) -> World:
+        """A straight street ``length_m`` long (x from 0), deterministic for ``seed``.
+
+        Four lanes (ego's lane centred at y = -1.75 m, a second same-direction lane at
+        -5.25 m, oncoming lanes at +1.75 and +5.25 m), parking strips, sidewalks, building
+        blocks and poles on both sides from 150 m before to 150 m after the street;
+        ``n_parked`` parked cars and ``n_moving`` moving cars and trucks (in every lane but
+        the ego's, so the ego never drives into one).
+        """
+        if length_m <= 0 or n_parked < 0 or n_moving < 0:
+            raise InvalidValueError(
+                f"World.generate(length_m={length_m}, n_parked={n_parked}, n_moving={n_moving}):"
+                " expected length_m > 0 and non-negative counts"
+            )
+        rng = np.random.default_rng(seed)
+        margin = 150.0
+        x0, x1 = -margin, length_m + margin
+        boxes = _buildings(rng, x0, x1)
+        poles = _poles(rng, x0, x1)
+        boxes += _vehicles(rng, x0, x1, length_m, n_parked, n_moving)
+        return cls(boxes=tuple(boxes), poles=tuple(poles), road=_street(), seed=seed,
+                   wrap_x=(x0, x1), ego_lane_y=-0.5 * _LANE)
+
+    # ------------------------------------------------------------------ queries
+    def moving_flags(self) -> dict[int, bool]:
+        """``{instance id: moves}`` for every vehicle instance, in increasing id order."""
+        out: dict[int, bool] = {}
+        for inst in np.unique(self._inst[self._inst > 0]):
+            m = self._inst == inst
+            out[int(inst)] = bool(np.any(self._vel[m] != 0.0))
+        return out
+
+    def instance_positions(self, t_s: float) -> dict[int, tuple[float, float, float]]:
+        """Centre of each vehicle instance's boxes at time ``t_s`` (world metres)."""
+        lo, hi = self._boxes_at(t_s)
+        out: dict[int, tuple[float, float, float]] = {}
+        for inst in np.unique(self._inst[self._inst > 0]):
+            m = self._inst == inst
+            c = 0.5 * (lo[m].min(axis=0) + hi[m].max(axis=0))
+            out[int(inst)] = (float(c[0]), float(c[1]), float(c[2]))
+        return out
+
+    def _boxes_at(self, t_s: float) -> tuple[F64, F64]:
+        shift = self._vel * float(t_s)
+        if self.wrap_x is not None and shift.size:
+            x0, x1 = self.wrap_x
+            a = self._anchor
+            moved = np.any(self._vel != 0, axis=1)
+            new = x0 + np.mod(a + shift[:, 0] - x0, x1 - x0)
+            shift[:, 0] = np.where(moved, new - a, 0.0)
+        return self._lo + shift, self._hi + shift
+
+    def _scene(self, t_s: float) -> rc.Scene:
+        lo, hi = self._boxes_at(t_s)
+        return rc.Scene(lo, hi, self._cyl, ground=self.road is not None)
+
+    def raycast(
+        self,
+        origins_world: NDArray[np.floating],
+        directions_world: NDArray[np.floating],
+        t_s: float,
+        *,
+        max_distance: float = math.inf,
+    ) -> RayHits:
+        """Cast rays at time ``t_s``: origins (N, 3) or (3,), directions (N, 3) (any length).
+
+        ``distance`` is measured along the unit direction; see :class:`RayHits`.
+        """
+        raw = rc.cast(origins_world, directions_world, self._scene(t_s),
+                      max_distance=max_distance)
+        n = raw.distance.shape[0]
+        sem = np.full(n, SKY, dtype=np.uint8)
+        inst = np.zeros(n, dtype=np.uint16)
+        g = raw.kind == rc.KIND_GROUND
+        if self.road is not None:
+            on_road = np.abs(raw.point[:, 1]) < self.road.half_width
+            sem[g] = np.where(on_road[g], ROAD, SIDEWALK)
+        b = raw.kind == rc.KIND_BOX
+        sem[b] = self._sem[raw.index[b]]
+        inst[b] = self._inst[raw.index[b]]
+        sem[raw.kind == rc.KIND_CYLINDER] = POLE
+        return RayHits(raw.distance, sem, inst, raw.point, raw)
+
+    def lane_paint(self, x: F64, y: F64, footprint_m: F64) -> NDArray[np.float32]:
+        """Lane-marking coverage in ``[0, 1]`` at road points ``(x, y)`` (N,), box-filtered
+        over the pixel ``footprint_m`` (N,) so thin lines do not alias."""
+        paint = np.zeros(x.shape, dtype=np.float32)
+        if self.road is None:
+            return paint
+        fp = np.maximum(footprint_m, 1e-4)
+        for ln in self.road.lines:
+            across = np.clip((0.5 * ln.width - np.abs(y - ln.y)) / fp + 0.5, 0.0, 1.0)
+            if ln.period > 0:
+                ph = np.mod(x, ln.period)
+                along = np.clip(np.minimum(ph, ln.dash - ph) / fp + 0.5, 0.0, 1.0)
+                along = np.where(ph < ln.dash, along, 0.0)
+                across = across * along
+            paint = np.maximum(paint, across.astype(np.float32))
+        return paint
+
+    def _colour(self, hits: RayHits, dirs: F64, pixel_angle: float) -> NDArray[np.float32]:
+        raw = hits.raw
+        n = raw.distance.shape[0]
+        rgb = np.empty((n, 3), dtype=np.float32)
+        miss = raw.kind == rc.KIND_MISS
+        if miss.any():
+            rgb[miss] = sky_colour(self.textures, dirs[miss], pixel_angle)
+        hit = np.flatnonzero(~miss)
+        if hit.size == 0:
+            return rgb
+        kind = raw.kind[hit]
+        idx = raw.index[hit]
+        mat = np.full(hit.size, Material.METAL, dtype=np.int16)
+        tint = np.zeros((hit.size, 3), dtype=np.float32)
+        cos_inc = np.abs(np.einsum("ij,ij->i", dirs[hit], raw.normal[hit]))
+        fp = raw.distance[hit] * pixel_angle / np.sqrt(np.maximum(cos_inc, 0.02))
+        paint = np.zeros(hit.size, dtype=np.float32)
+        g = kind == rc.KIND_GROUND
+        if g.any() and self.road is not None:
+            p = raw.point[hit[g]]
+            road = np.abs(p[:, 1]) < self.road.half_width
+            mat[g] = np.where(road, Material.ASPHALT, Material.SIDEWALK)
+            tint[g] = np.where(road[:, None], np.float32(self.road.asphalt),
+                               np.float32(self.road.sidewalk))
+            paint[g] = np.where(road, self.lane_paint(p[:, 0], p[:, 1], fp[g]), 0.0)
+        b = kind == rc.KIND_BOX
+        if b.any():
+            top = raw.face[hit[b]] == 2
+            mat[b] = np.where(top, self._roof[idx[b]], self._mat[idx[b]])
+            tint[b] = self._col[idx[b]]
+        c = kind == rc.KIND_CYLINDER
+        if c.any():
+            tint[c] = np.array([self.poles[i].colour for i in idx[c]], dtype=np.float32)
+        rgb[hit] = shade(self.textures, mat, tint, raw.uv[hit], raw.normal[hit], fp, paint)
+        return rgb
+
+    # ------------------------------------------------------------------ sensors
+    def render(
+        self, camera: CameraSpec, world_T_camera: Pose, t_s: float
+    ) -> tuple[NDArray[np.uint8], NDArray[np.float32], NDArray[np.uint8], NDArray[np.uint16]]:
+        """Render ``camera`` at pose ``world_T_camera`` and time ``t_s``.
+
+        Returns ``image`` (H, W, 3) uint8 RGB, ``depth`` (H, W) float32 z-depth in metres
+        (0 = sky), ``semantic`` (H, W) uint8 trainIds, ``instance`` (H, W) uint16.  One ray per
+        pixel centre ``K⁻¹ [u, v, 1]`` (integer ``u, v``), so depth is exact at pixel centres.
+        """
+        k = camera.intrinsics
+        w, h = k.width, k.height
+        r = world_T_camera.rotation
+        o = world_T_camera.translation.copy()
+        pixel_angle = 1.0 / math.sqrt(k.fx * k.fy)
+        image = np.empty((h, w, 3), dtype=np.uint8)
+        depth = np.empty((h, w), dtype=np.float32)
+        semantic = np.empty((h, w), dtype=np.uint8)
+        instance = np.empty((h, w), dtype=np.uint16)
+        xs = (np.arange(w, dtype=np.float64) - k.cx) / k.fx
+        rows = max(1, _BLOCK_RAYS // w)
+        for v0 in range(0, h, rows):
+            v1 = min(h, v0 + rows)
+            ys = (np.arange(v0, v1, dtype=np.float64) - k.cy) / k.fy
+            cam = np.empty((v1 - v0, w, 3))
+            cam[..., 0] = xs[None, :]
+            cam[..., 1] = ys[:, None]
+            cam[..., 2] = 1.0
+            cam = cam.reshape(-1, 3)
+            inv_norm = 1.0 / np.linalg.norm(cam, axis=1)
+            dirs = (cam * inv_norm[:, None]) @ r.T
+            hits = self.raycast(o, dirs, t_s)
+            z = hits.distance * inv_norm
+            z[~np.isfinite(z)] = 0.0
+            depth[v0:v1] = z.reshape(v1 - v0, w).astype(np.float32)
+            semantic[v0:v1] = hits.semantic.reshape(v1 - v0, w)
+            instance[v0:v1] = hits.instance.reshape(v1 - v0, w)
+            image[v0:v1] = to_uint8(self._colour(hits, dirs, pixel_angle)).reshape(v1 - v0, w, 3)
+        return image, depth, semantic, instance
+
+    def scan(
+        self, lidar: LidarSpec, world_T_lidar: Pose, t_s: float, *, rng_seed: int
+    ) -> tuple[NDArray[np.float32], NDArray[np.uint8]]:
+        """One LiDAR sweep at time ``t_s`` (the whole sweep at one instant).
+
+        Beams at ``lidar.elevations_deg``, azimuths ``0, step, 2·step, …`` degrees (counter-
+        clockwise from +x of the LiDAR frame).  Returns ``points`` (N, 4) float32 ``x, y, z,
+        intensity`` in the LiDAR frame (x forward, y left, z up) for returns within
+        ``[min_range_m, max_range_m]`` — exact geometry, no noise — and ``ring`` (N,) uint8
+        beam index (position in ``elevations_deg``).  Points are ordered by ring, then azimuth.
+        ``rng_seed`` seeds only the intensity texture noise.
+        """
+        n_el = len(lidar.elevations_deg)
+        if not 0 < n_el <= 256:
+            raise InvalidValueError(f"LiDAR has {n_el} beams, expected 1 to 256")
+        if not lidar.azimuth_step_deg > 0 or not 0 <= lidar.min_range_m < lidar.max_range_m:
+            raise InvalidValueError(
+                f"LiDAR azimuth_step_deg={lidar.azimuth_step_deg}, range "
+                f"[{lidar.min_range_m}, {lidar.max_range_m}]: expected step > 0 and "
+                "0 ≤ min < max"
+            )
+        n_az = max(1, round(360.0 / lidar.azimuth_step_deg))
+        el = np.radians(np.asarray(lidar.elevations_deg, dtype=np.float64))
+        az = np.radians(np.arange(n_az, dtype=np.float64) * lidar.azimuth_step_deg)
+        ee, aa = np.meshgrid(el, az, indexing="ij")
+        dl = np.stack([np.cos(ee) * np.cos(aa), np.cos(ee) * np.sin(aa), np.sin(ee)],
+                      axis=-1).reshape(-1, 3)
+        ring = np.repeat(np.arange(n_el, dtype=np.uint8), n_az)
+        dw = dl @ world_T_lidar.rotation.T
+        hits = self.raycast(world_T_lidar.translation.copy(), dw, t_s,
+                            max_distance=lidar.max_range_m)
+        keep = np.isfinite(hits.distance) & (hits.distance >= lidar.min_range_m)
+        dist = hits.distance[keep]
+        pts = dl[keep] * dist[:, None]
+        sem = hits.semantic[keep]
+        lut = np.zeros(256, dtype=np.float32)
+        for k_, v in _LIDAR_INTENSITY.items():
+            lut[k_] = v
+        inten = lut[sem]
+        if self.road is not None:
+            p = hits.point_world[keep]
+            paint = self.lane_paint(p[:, 0], p[:, 1], np.zeros(len(p)))
+            inten = np.where(sem == ROAD, inten + 0.6 * paint, inten)
+        rng = np.random.default_rng(rng_seed)
+        inten = np.clip(inten + rng.normal(0.0, 0.03, size=inten.shape), 0.0, 1.0)
+        out = np.empty((pts.shape[0], 4), dtype=np.float32)
+        out[:, :3] = pts
+        out[:, 3] = inten
+        return out, ring[keep]
+
+
+
+# ---------------------------------------------------------------------- street layout
+_LANE = 3.5  # lane width (m); four lanes, |y| < 7
+_PARK_Y = 8.25  # parking strip centre (|y|), strips between 7 and 9.5 m
+_CURB = 9.5  # road half width
+_FACADE = 13.0  # nearest facade line (|y|); sidewalk in between
+_MOVING_LANES = ((-1.5 * _LANE, 1.0), (0.5 * _LANE, -1.0), (1.5 * _LANE, -1.0))
+_PALETTE = np.array([[0.72, 0.42, 0.32], [0.78, 0.72, 0.6], [0.6, 0.62, 0.66], [0.85, 0.8, 0.7],
+                     [0.55, 0.45, 0.38], [0.7, 0.7, 0.72], [0.8, 0.6, 0.45]])
+_CAR_COLOURS = np.array([[0.75, 0.1, 0.1], [0.1, 0.2, 0.6], [0.85, 0.85, 0.85], [0.1, 0.1, 0.1],
+                         [0.5, 0.5, 0.52], [0.2, 0.45, 0.25], [0.9, 0.75, 0.2], [0.6, 0.6, 0.7]])
+
+
+def _street() -> Road:
+    lines = (
+        LaneLine(y=0.12, width=0.12), LaneLine(y=-0.12, width=0.12),
+        LaneLine(y=_LANE, width=0.12, dash=3.0, period=9.0),
+        LaneLine(y=-_LANE, width=0.12, dash=3.0, period=9.0),
+        LaneLine(y=2 * _LANE, width=0.15), LaneLine(y=-2 * _LANE, width=0.15),
+    )
+    return Road(half_width=_CURB, lines=lines)
+
+
+def _tup(a: NDArray[np.floating]) -> tuple[float, float, float]:
+    return (float(a[0]), float(a[1]), float(a[2]))
+
+
+def _buildings(rng: np.random.Generator, x0: float, x1: float) -> list[Box]:
+    out: list[Box] = []
+    styles = (Material.BRICK, Material.PLASTER, Material.PANEL)
+    for side in (-1.0, 1.0):
+        x = x0
+        while x < x1:
+            width = float(rng.uniform(8.0, 30.0))
+            front = _FACADE + float(rng.uniform(0.0, 3.0))
+            deep = float(rng.uniform(8.0, 20.0))
+            height = float(rng.uniform(6.0, 28.0))
+            style = styles[int(rng.integers(len(styles)))]
+            colour = np.clip(_PALETTE[int(rng.integers(len(_PALETTE)))]
+                             * rng.uniform(0.85, 1.15, 3), 0.05, 1.0)
+            ys = sorted((side * front, side * (front + deep)))
+            out.append(Box(lo=(x, ys[0], 0.0), hi=(x + width, ys[1], height), semantic=BUILDING,
+                           material=style, colour=_tup(colour), roof=Material.ROOF))
+            gap = 0.0 if rng.random() < 0.6 else float(rng.uniform(2.0, 8.0))
+            x += width + gap
+    return out
+
+
+def _poles(rng: np.random.Generator, x0: float, x1: float) -> list[Pole]:
+    out: list[Pole] = []
+    for side in (-1.0, 1.0):
+        x = x0 + float(rng.uniform(0.0, 20.0))
+        while x < x1:
+            out.append(Pole(x=x, y=side * (_CURB + 0.6), radius=float(rng.uniform(0.08, 0.16)),
+                            height=float(rng.uniform(4.5, 8.0))))
+            x += float(rng.uniform(18.0, 32.0))
+    return out
+
+
+def _vehicle(rng: np.random.Generator, inst: int, x: float, y: float, heading: float,
+             truck: bool, velocity: tuple[float, float, float]) -> list[Box]:
+    """Boxes of one vehicle whose rear-most point is at ``x`` (heading +1) or front-most at
+    ``x`` (heading -1)… simply its extent starts at ``x``; centred laterally on ``y``."""
+    colour = _tup(np.clip(_CAR_COLOURS[int(rng.integers(len(_CAR_COLOURS)))]
+                          * rng.uniform(0.85, 1.1, 3), 0.03, 1.0))
+    sem = TRUCK if truck else CAR
+    if truck:
+        length, width = float(rng.uniform(7.0, 10.0)), 2.5
+        cab = 2.2
+        h_cargo, h_cab = float(rng.uniform(3.0, 3.6)), 2.8
+    else:
+        length, width = float(rng.uniform(3.9, 4.8)), float(rng.uniform(1.7, 1.9))
+        h_body, h_top = float(rng.uniform(0.95, 1.1)), float(rng.uniform(1.4, 1.6))
+    hw = 0.5 * width
+    parts: list[tuple[tuple[float, float, float], tuple[float, float, float], int,
+                      tuple[float, float, float]]] = [
+        # wheels / undercarriage band
+        ((x + 0.3, y - hw + 0.05, 0.0), (x + length - 0.3, y + hw - 0.05, 0.35),
+         Material.TYRE, (0.07, 0.07, 0.075)),
+    ]
+    front_lo = heading > 0  # the cab/bonnet is at the high-x end when heading +x
+    if truck:
+        cab_x = (x + length - cab, x + length) if front_lo else (x, x + cab)
+        cargo_x = (x, x + length - cab - 0.2) if front_lo else (x + cab + 0.2, x + length)
+        parts.append(((cargo_x[0], y - hw, 0.35), (cargo_x[1], y + hw, h_cargo),
+                      Material.CARGO, _tup(np.clip(np.array(colour) + 0.3, 0, 1))))
+        parts.append(((cab_x[0], y - hw, 0.35), (cab_x[1], y + hw, h_cab - 0.8),
+                      Material.CAR_PAINT, colour))
+        parts.append(((cab_x[0] + 0.1, y - hw + 0.05, h_cab - 0.8), (cab_x[1] - 0.1,
+                       y + hw - 0.05, h_cab), Material.GLASS, (0.1, 0.12, 0.15)))
+    else:
+        parts.append(((x, y - hw, 0.3), (x + length, y + hw, h_body), Material.CAR_PAINT,
+                      colour))
+        c0 = x + 0.25 * length if front_lo else x + 0.2 * length
+        c1 = x + 0.8 * length if front_lo else x + 0.75 * length
+        parts.append(((c0, y - hw + 0.08, h_body), (c1, y + hw - 0.08, h_top), Material.GLASS,
+                      (0.1, 0.12, 0.15)))
+    return [Box(lo=lo, hi=hi, semantic=sem, material=m, colour=c, instance=inst,
+                velocity=velocity, roof=Material.CAR_PAINT if m is Material.GLASS else None)
+            for lo, hi, m, c in parts]
+
+
+def _vehicles(rng: np.random.Generator, x0: float, x1: float, length_m: float,
+              n_parked: int, n_moving: int) -> list[Box]:
+    out: list[Box] = []
+    inst = 1
+    # Parked: slots of 6.5 m along both parking strips over the street (and a bit beyond).
+    slots = [(side, sx) for side in (-1.0, 1.0)
+             for sx in np.arange(-40.0, length_m + 40.0, 6.5)]
+    n_parked = min(n_parked, len(slots))
+    for k in sorted(rng.choice(len(slots), size=n_parked, replace=False).tolist()):
+        side, sx = slots[k]
+        y = side * _PARK_Y + float(rng.uniform(-0.2, 0.2))
+        out += _vehicle(rng, inst, float(sx) + float(rng.uniform(0.0, 1.0)), y, -side, False,
+                        (0.0, 0.0, 0.0))
+        inst += 1
+    # Moving: round robin over the three non-ego lanes; one speed per lane (no overtaking).
+    period = x1 - x0
+    per_lane = [n_moving // 3 + (1 if i < n_moving % 3 else 0) for i in range(3)]
+    for (lane_y, heading), count in zip(_MOVING_LANES, per_lane):
+        if count == 0:
+            continue
+        speed = float(rng.uniform(7.0, 14.0))
+        spacing = period / count
+        for j in range(count):
+            truck = bool(rng.random() < 0.25)
+            x = x0 + j * spacing + float(rng.uniform(0.0, max(0.0, spacing - 25.0)))
+            out += _vehicle(rng, inst, x, lane_y + float(rng.uniform(-0.2, 0.2)), heading, truck,
+                            (heading * speed, 0.0, 0.0))
+            inst += 1
+    if inst > np.iinfo(np.uint16).max:
+        raise InvalidValueError(f"{inst - 1} vehicles do not fit uint16 instance ids")
+    return out
