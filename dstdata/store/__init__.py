@@ -3,7 +3,7 @@
 from dstdata.store.codecs import DEFAULT_CODECS
 from dstdata.store.layout import ARRAYS
 from dstdata.store.store import MANIFEST, Domain, Store, create_store, open_store
-from dstdata.store.writer import DomainSpec, DomainWriter
+from dstdata.store.writer import DomainSpec, DomainWriter, spec_for_frames, write_frames
 
 __all__ = [
     "ARRAYS",
@@ -15,4 +15,6 @@ __all__ = [
     "Store",
     "create_store",
     "open_store",
+    "spec_for_frames",
+    "write_frames",
 ]

@@ -84,8 +84,10 @@ def link_neighbours(table: pa.Table) -> pa.Table:
         idx = idx[np.argsort(ts[idx], kind="stable")]
         prev[idx[1:]] = idx[:-1]
         nxt[idx[:-1]] = idx[1:]
-    table = table.set_column(table.schema.get_field_index("prev"), "prev", pa.array(prev))
-    return table.set_column(table.schema.get_field_index("next"), "next", pa.array(nxt))
+    for name, values in (("prev", prev), ("next", nxt)):
+        i = table.schema.get_field_index(name)
+        table = table.set_column(i, table.schema.field(i), pa.array(values))
+    return table
 
 
 def row_intrinsics(row: Mapping[str, Any]) -> Intrinsics:

@@ -72,9 +72,10 @@ _FIXED = re.compile(r"^fixed_size_list<(\w+)>\[(\d+)\]$")
 
 def _arrow_type(text: str) -> pa.DataType:
     if m := _FIXED.match(text):
-        return pa.list_(_arrow_type(m.group(1)), int(m.group(2)))
+        return pa.list_(pa.field("element", _arrow_type(m.group(1))), int(m.group(2)))
     if m := _LIST.match(text):
-        return pa.list_(_arrow_type(m.group(1)))
+        # "element" is the child name Parquet uses, so a round trip keeps the type equal
+        return pa.list_(pa.field("element", _arrow_type(m.group(1))))
     try:
         return pa.type_for_alias(text)
     except ValueError:

@@ -21,7 +21,7 @@ from __future__ import annotations
 import io
 import json
 import logging
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -42,7 +42,7 @@ from dstdata.types import Frame
 if TYPE_CHECKING:
     from dstdata.store.store import Domain, Store
 
-__all__ = ["DomainSpec", "DomainWriter"]
+__all__ = ["DomainSpec", "DomainWriter", "spec_for_frames", "write_frames"]
 
 log = logging.getLogger(__name__)
 
@@ -299,3 +299,60 @@ def _frame_plane(frame: Frame, name: str) -> NDArray[Any] | None:
         return arr
     value = frame.extra.get(name)
     return None if value is None else np.asarray(value)
+
+
+def spec_for_frames(
+    frames: Sequence[Frame],
+    *,
+    shard_frames: int = 16,
+    codecs: Mapping[str, str] | None = None,
+    attrs: Mapping[str, Any] | None = None,
+) -> DomainSpec:
+    """A :class:`DomainSpec` that fits ``frames``: the canvas is the largest frame size and
+    the arrays are those any frame carries."""
+    if not frames:
+        raise UsageError("cannot plan a domain without frames")
+    arrays = {"image"}
+    for f in frames:
+        arrays |= {
+            n for n in ("depth", "semantic", "instance", "motion") if getattr(f, n) is not None
+        }
+        arrays |= {n for n in f.extra if n in ARRAYS}
+    return DomainSpec(
+        n_frames=len(frames),
+        canvas_width=max(f.intrinsics.width for f in frames),
+        canvas_height=max(f.intrinsics.height for f in frames),
+        arrays=tuple(sorted(arrays)),
+        shard_frames=shard_frames,
+        codecs=dict(codecs or {}),
+        attrs=dict(attrs or {}),
+    )
+
+
+def write_frames(
+    store: Store,
+    name: str,
+    frames: Sequence[Frame],
+    *,
+    spec: DomainSpec | None = None,
+    extra: Sequence[Mapping[str, Any]] | None = None,
+    overwrite: bool = False,
+    progress: Callable[[int], None] | None = None,
+) -> Domain:
+    """Write in-memory ``frames`` as domain ``name`` shard by shard and commit it.
+
+    Resumes an interrupted write of the same plan; ``progress`` is called with the number of
+    frames written after each shard.
+    """
+    spec = spec or spec_for_frames(frames)
+    writer = DomainWriter.begin(store, name, spec, overwrite=overwrite)
+    for shard in writer.pending_shards():
+        rng = spec.shard_range(shard)
+        writer.write_shard(
+            shard,
+            [frames[i] for i in rng],
+            None if extra is None else [extra[i] for i in rng],
+        )
+        if progress is not None:
+            progress(len(rng))
+    return writer.commit()
