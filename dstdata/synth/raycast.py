@@ -23,7 +23,16 @@ from numpy.typing import NDArray
 
 from dstdata.errors import ShapeError
 
-__all__ = ["KIND_BOX", "KIND_CYLINDER", "KIND_GROUND", "KIND_MISS", "Hits", "Scene", "cast"]
+__all__ = [
+    "KIND_BOX",
+    "KIND_CYLINDER",
+    "KIND_GROUND",
+    "KIND_MISS",
+    "Hits",
+    "Scene",
+    "cast",
+    "cast_pinhole",
+]
 
 KIND_MISS, KIND_GROUND, KIND_BOX, KIND_CYLINDER = -1, 0, 1, 2
 
@@ -126,6 +135,84 @@ def _box_dist2(o: F64, lo: F64, hi: F64) -> float:
     return float(((c - o) ** 2).sum())
 
 
+class _Accum:
+    """Nearest-hit buffers (any shape, updated through views) and the ray arrays."""
+
+    def __init__(self, shape: tuple[int, ...]) -> None:
+        self.best = np.full(shape, math.inf)
+        self.kind = np.full(shape, KIND_MISS, dtype=np.int8)
+        self.index = np.full(shape, -1, dtype=np.int32)
+        self.face = np.full(shape, -1, dtype=np.int8)
+
+
+def _slab(
+    i: int, lo: F64, hi: F64, o: tuple[F64 | float, ...], inv: tuple[F64, F64, F64],
+    best: F64,
+) -> tuple[NDArray[np.bool_], F64, NDArray[np.int8]] | None:
+    """Slab test of box ``i``: the mask of rays whose nearest hit so far it beats, the hit
+    distances and face axes (for the masked rays).  Works on 1-D arrays or 2-D views."""
+    tmins = []
+    tf: F64 | None = None
+    for a in range(3):
+        t0 = (lo[a] - o[a]) * inv[a]
+        t1 = (hi[a] - o[a]) * inv[a]
+        tmins.append(np.minimum(t0, t1))
+        tmax = np.maximum(t0, t1)
+        tf = tmax if tf is None else np.minimum(tf, tmax)
+    tn = np.maximum(np.maximum(tmins[0], tmins[1]), tmins[2])
+    ok = (tn <= tf) & (tn > T_MIN) & (tn < best)
+    if not ok.any():
+        return None
+    tx, ty, tz = tmins[0][ok], tmins[1][ok], tmins[2][ok]
+    axis = np.where((tx >= ty) & (tx >= tz), 0, np.where(ty >= tz, 1, 2)).astype(np.int8)
+    return ok, tn[ok], axis
+
+
+def _cylinder(
+    cyl: F64, o: tuple[F64 | float, ...], d: tuple[F64, F64, F64], best: F64
+) -> tuple[NDArray[np.bool_], F64, NDArray[np.int8]] | None:
+    """Vertical cylinder ``cx, cy, r, z0, z1`` with its top cap; as :func:`_slab`."""
+    cx, cy, r, z0, z1 = (float(v) for v in cyl)
+    dx, dy, dz = d
+    px, py = o[0] - cx, o[1] - cy
+    a = dx * dx + dy * dy
+    b = px * dx + py * dy
+    c = px * px + py * py - r * r
+    disc = b * b - a * c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ts = np.where((disc >= 0) & (a > 0) & (c > 0), (-b - np.sqrt(disc)) / a, math.inf)
+        zs = o[2] + ts * dz
+        ts = np.where((zs >= z0) & (zs <= z1), ts, math.inf)
+        tc = np.where((dz < 0) & (np.asarray(o[2]) > z1), (z1 - o[2]) / dz, math.inf)
+        xc, yc = px + tc * dx, py + tc * dy
+        tc = np.where(xc * xc + yc * yc <= r * r, tc, math.inf)
+    cap = tc < ts
+    t = np.where(cap, tc, ts)
+    ok = (t > T_MIN) & (t < best)
+    if not ok.any():
+        return None
+    return ok, t[ok], np.where(cap[ok], 2, 3).astype(np.int8)
+
+
+def _store(acc_views: tuple[F64, NDArray[np.int8], NDArray[np.int32], NDArray[np.int8]],
+           res: tuple[NDArray[np.bool_], F64, NDArray[np.int8]], kind: int, i: int) -> None:
+    best, kd, index, face = acc_views
+    ok, t, ax = res
+    best[ok] = t
+    kd[ok] = kind
+    index[ok] = i
+    face[ok] = ax
+
+
+def _ground(acc: _Accum, oz: F64 | float, dz: F64) -> None:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where((dz < 0) & (np.asarray(oz) > 0), -oz / dz, math.inf)
+    hit = (t > T_MIN) & (t < acc.best)
+    acc.best[hit] = t[hit]
+    acc.kind[hit] = KIND_GROUND
+    acc.face[hit] = 2
+
+
 def cast(
     origins: NDArray[np.floating],
     directions: NDArray[np.floating],
@@ -149,114 +236,200 @@ def cast(
     n = d.shape[0]
     o_in = np.asarray(origins, dtype=np.float64)
     if o_in.shape == (3,):
-        o_all = np.broadcast_to(o_in, (n, 3))
         common: F64 | None = o_in
     elif o_in.shape == (n, 3):
-        o_all = o_in
         common = o_in[0] if n and bool(np.all(o_in == o_in[0])) else None
     else:
         raise ShapeError(f"origins have shape {o_in.shape}, expected (3,) or ({n}, 3)",
                          actual=o_in.shape)
-
-    best = np.full(n, math.inf)
-    kind = np.full(n, KIND_MISS, dtype=np.int8)
-    index = np.full(n, -1, dtype=np.int32)
-    face = np.full(n, -1, dtype=np.int8)
-    inv = 1.0 / np.where(d == 0.0, 1e-300, d)
-
+    o_all = np.broadcast_to(o_in, (n, 3)) if o_in.ndim == 1 else o_in
+    dc = (np.ascontiguousarray(d[:, 0]), np.ascontiguousarray(d[:, 1]),
+          np.ascontiguousarray(d[:, 2]))
+    inv = tuple(1.0 / np.where(c == 0.0, 1e-300, c) for c in dc)
+    acc = _Accum((n,))
+    oc = tuple(o_all[:, a] for a in range(3))
     if scene.ground:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.where((d[:, 2] < 0) & (o_all[:, 2] > 0), -o_all[:, 2] * inv[:, 2], math.inf)
-        hit = (t > T_MIN) & (t < best)
-        best[hit] = t[hit]
-        kind[hit] = KIND_GROUND
-        face[hit] = 2
+        _ground(acc, oc[2], dc[2])
 
     culler = _AngularCuller(d) if common is not None and n > 4096 else None
     lim2 = max_distance**2
-    all_rays = np.arange(n)
 
     def rays_for(lo: F64, hi: F64) -> NDArray[np.int64] | None:
         if common is not None:
             if _box_dist2(common, lo, hi) > lim2:
                 return None
-            return culler.candidates(common, lo, hi) if culler is not None else all_rays
-        return all_rays
+            if culler is not None:
+                return culler.candidates(common, lo, hi)
+        return None if n == 0 else np.arange(n)
+
+    def run(i: int, idx: NDArray[np.int64], kind: int, cyl: F64 | None,
+            lo: F64, hi: F64) -> None:
+        oi = tuple(common) if common is not None else tuple(c[idx] for c in oc)
+        if cyl is None:
+            res = _slab(i, lo, hi, oi, (inv[0][idx], inv[1][idx], inv[2][idx]),
+                        acc.best[idx])
+        else:
+            res = _cylinder(cyl, oi, (dc[0][idx], dc[1][idx], dc[2][idx]), acc.best[idx])
+        if res is not None:
+            ok = res[0]
+            sel = idx[ok]
+            acc.best[sel] = res[1]
+            acc.kind[sel] = kind
+            acc.index[sel] = i
+            acc.face[sel] = res[2]
 
     for i in range(scene.box_lo.shape[0]):
         lo, hi = scene.box_lo[i], scene.box_hi[i]
         idx = rays_for(lo, hi)
-        if idx is None or idx.size == 0:
-            continue
-        oi = o_all[idx] if common is None else common
-        t0 = (lo - oi) * inv[idx]
-        t1 = (hi - oi) * inv[idx]
-        tmin = np.minimum(t0, t1)
-        tn = tmin.max(axis=1)
-        tf = np.maximum(t0, t1).min(axis=1)
-        ok = (tn <= tf) & (tn > T_MIN) & (tn < best[idx])
-        if not ok.any():
-            continue
-        sel = idx[ok]
-        best[sel] = tn[ok]
-        kind[sel] = KIND_BOX
-        index[sel] = i
-        face[sel] = tmin[ok].argmax(axis=1).astype(np.int8)
-
+        if idx is not None and idx.size:
+            run(i, idx, KIND_BOX, None, lo, hi)
     for i in range(scene.cylinders.shape[0]):
-        cx, cy, r, z0, z1 = (float(v) for v in scene.cylinders[i])
-        lo = np.array([cx - r, cy - r, z0])
-        hi = np.array([cx + r, cy + r, z1])
+        cyl = scene.cylinders[i]
+        lo, hi = _cyl_bounds(cyl)
         idx = rays_for(lo, hi)
-        if idx is None or idx.size == 0:
-            continue
-        oi = o_all[idx] if common is None else np.broadcast_to(common, (idx.size, 3))
-        di = d[idx]
-        px, py = oi[:, 0] - cx, oi[:, 1] - cy
-        a = di[:, 0] ** 2 + di[:, 1] ** 2
-        b = px * di[:, 0] + py * di[:, 1]
-        c = px * px + py * py - r * r
-        disc = b * b - a * c
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ts = np.where((disc >= 0) & (a > 0) & (c > 0), (-b - np.sqrt(disc)) / a, math.inf)
-            zs = oi[:, 2] + ts * di[:, 2]
-            ts = np.where((zs >= z0) & (zs <= z1), ts, math.inf)
-            tc = np.where((di[:, 2] < 0) & (oi[:, 2] > z1), (z1 - oi[:, 2]) * inv[idx, 2],
-                          math.inf)
-            xc, yc = px + tc * di[:, 0], py + tc * di[:, 1]
-            tc = np.where(xc * xc + yc * yc <= r * r, tc, math.inf)
-        cap = tc < ts
-        t = np.where(cap, tc, ts)
-        ok = (t > T_MIN) & (t < best[idx])
-        if not ok.any():
-            continue
-        sel = idx[ok]
-        best[sel] = t[ok]
-        kind[sel] = KIND_CYLINDER
-        index[sel] = i
-        face[sel] = np.where(cap[ok], 2, 3).astype(np.int8)
+        if idx is not None and idx.size:
+            run(i, idx, KIND_CYLINDER, cyl, lo, hi)
+    return _finish(oc, dc, acc, scene, max_distance)
 
-    far = best > max_distance
-    best[far] = math.inf
-    kind[far] = KIND_MISS
-    index[far] = -1
-    face[far] = -1
-    return _finish(o_all, d, best, kind, index, face, scene)
+
+def _cyl_bounds(cyl: F64) -> tuple[F64, F64]:
+    cx, cy, r, z0, z1 = (float(v) for v in cyl)
+    return np.array([cx - r, cy - r, z0]), np.array([cx + r, cy + r, z1])
+
+
+_EDGES = np.array([(0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7),
+                   (0, 4), (1, 5), (2, 6), (3, 7)])
+_NEAR = 1e-6
+
+
+def _pixel_rects(
+    lo: F64, hi: F64, o: F64, r: F64, fx: float, fy: float, cx: float, cy: float,
+    width: int, height: int,
+) -> NDArray[np.int64]:
+    """Pixel rectangles ``(c0, c1, r0, r1)`` (inclusive, −1 = not visible) (M, 4) that
+    contain the projections of boxes ``lo, hi`` (M, 3): the box is clipped at the camera's
+    near plane and its clipped vertices projected (the projection of a convex box is the hull
+    of those), plus a one-pixel margin."""
+    m = lo.shape[0]
+    out = np.full((m, 4), -1, dtype=np.int64)
+    if m == 0:
+        return out
+    bits = np.array([[(k >> a) & 1 for a in range(3)] for k in range(8)], dtype=bool)
+    corners = np.where(bits[None], hi[:, None, :], lo[:, None, :])  # (M, 8, 3)
+    pc = (corners - o) @ r  # camera frame: R^T (p - o)
+    za, zb = pc[:, _EDGES[:, 0], 2], pc[:, _EDGES[:, 1], 2]
+    cross = (za - _NEAR) * (zb - _NEAR) < 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = np.where(cross, (_NEAR - za) / (zb - za), 0.0)
+    pe = pc[:, _EDGES[:, 0]] + f[..., None] * (pc[:, _EDGES[:, 1]] - pc[:, _EDGES[:, 0]])
+    pts = np.concatenate([pc, pe], axis=1)  # (M, 20, 3)
+    valid = np.concatenate([pc[..., 2] > _NEAR, cross], axis=1)
+    z = np.where(valid, np.maximum(pts[..., 2], _NEAR), 1.0)
+    u = np.where(valid, fx * pts[..., 0] / z + cx, np.nan)
+    v = np.where(valid, fy * pts[..., 1] / z + cy, np.nan)
+    anyv = valid.any(axis=1)
+    with np.errstate(invalid="ignore"):
+        u = np.where(valid, u, np.nan)
+        lims = np.array([width - 1, height - 1], dtype=np.float64)
+        umin = np.nanmin(np.where(anyv[:, None], u, 0.0), axis=1)
+        umax = np.nanmax(np.where(anyv[:, None], u, 0.0), axis=1)
+        vmin = np.nanmin(np.where(anyv[:, None], v, 0.0), axis=1)
+        vmax = np.nanmax(np.where(anyv[:, None], v, 0.0), axis=1)
+    c0 = np.clip(np.floor(umin) - 1, 0, lims[0])
+    c1 = np.clip(np.ceil(umax) + 1, 0, lims[0])
+    r0 = np.clip(np.floor(vmin) - 1, 0, lims[1])
+    r1 = np.clip(np.ceil(vmax) + 1, 0, lims[1])
+    vis = anyv & (umax >= -1) & (umin <= width) & (vmax >= -1) & (vmin <= height)
+    inside = np.all((o >= lo) & (o <= hi), axis=1)
+    vis &= ~inside
+    out[vis] = np.stack([c0, c1, r0, r1], axis=1)[vis].astype(np.int64)
+    return out
+
+
+def cast_pinhole(
+    origin: F64,
+    world_R_camera: F64,
+    intrinsics: tuple[float, float, float, float, int, int],
+    scene: Scene,
+    *,
+    max_distance: float = math.inf,
+) -> tuple[Hits, F64, F64]:
+    """Cast one ray per pixel centre of a pinhole camera: ray ``(u, v)`` is
+    ``world_R_camera · K⁻¹ [u, v, 1]`` from ``origin`` (3,), for integer ``u, v``.
+
+    ``intrinsics`` = ``(fx, fy, cx, cy, width, height)``.  Returns the hits (N = H·W rays in
+    row-major pixel order), the unit world directions (N, 3) and ``1 / |K⁻¹ [u, v, 1]|`` (N,),
+    the factor that turns a distance along the ray into z-depth.
+    Each primitive only tests the pixels of its projected bounding rectangle, nearest
+    primitive first, and is skipped where everything in that rectangle is already nearer.
+    """
+    fx, fy, cx, cy, w, h = intrinsics
+    rmat = np.asarray(world_R_camera, dtype=np.float64)
+    o = np.asarray(origin, dtype=np.float64)
+    xs = (np.arange(w, dtype=np.float64) - cx) / fx
+    ys = (np.arange(h, dtype=np.float64) - cy) / fy
+    inv_norm = 1.0 / np.sqrt(xs[None, :] ** 2 + ys[:, None] ** 2 + 1.0)
+    d = tuple((rmat[a, 0] * xs[None, :] + rmat[a, 1] * ys[:, None] + rmat[a, 2]) * inv_norm
+              for a in range(3))
+    inv = tuple(1.0 / np.where(c == 0.0, 1e-300, c) for c in d)
+    acc = _Accum((h, w))
+    if scene.ground:
+        _ground(acc, float(o[2]), d[2])
+    oc = (float(o[0]), float(o[1]), float(o[2]))
+    cyl_lo = np.array([_cyl_bounds(c)[0] for c in scene.cylinders]).reshape(-1, 3)
+    cyl_hi = np.array([_cyl_bounds(c)[1] for c in scene.cylinders]).reshape(-1, 3)
+    all_lo = np.concatenate([scene.box_lo, cyl_lo])
+    all_hi = np.concatenate([scene.box_hi, cyl_hi])
+    rects = _pixel_rects(all_lo, all_hi, o, rmat, fx, fy, cx, cy, w, h)
+    dist = np.sqrt(((np.clip(o, all_lo, all_hi) - o) ** 2).sum(axis=1))
+    n_box = scene.box_lo.shape[0]
+    for j in np.argsort(dist, kind="stable"):
+        c0, c1, r0, r1 = (int(v) for v in rects[j])
+        if c0 < 0 or dist[j] > max_distance:
+            continue
+        win = (slice(r0, r1 + 1), slice(c0, c1 + 1))
+        best = acc.best[win]
+        if float(best.max()) < dist[j]:
+            continue  # occluded everywhere in its rectangle
+        views = (best, acc.kind[win], acc.index[win], acc.face[win])
+        if j < n_box:
+            res = _slab(int(j), all_lo[j], all_hi[j], oc,
+                        (inv[0][win], inv[1][win], inv[2][win]), best)
+            if res is not None:
+                _store(views, res, KIND_BOX, int(j))
+        else:
+            k = int(j) - n_box
+            res = _cylinder(scene.cylinders[k], oc, (d[0][win], d[1][win], d[2][win]), best)
+            if res is not None:
+                _store(views, res, KIND_CYLINDER, k)
+    flat = _Accum((0,))
+    flat.best, flat.kind = acc.best.ravel(), acc.kind.ravel()
+    flat.index, flat.face = acc.index.ravel(), acc.face.ravel()
+    dflat = (d[0].ravel(), d[1].ravel(), d[2].ravel())
+    hits = _finish(oc, dflat, flat, scene, max_distance)
+    return hits, np.stack(dflat, axis=1), inv_norm.ravel()
 
 
 def _finish(
-    o: F64,
-    d: F64,
-    best: F64,
-    kind: NDArray[np.int8],
-    index: NDArray[np.int32],
-    face: NDArray[np.int8],
+    o: tuple[F64 | float, ...],
+    d: tuple[F64, F64, F64],
+    acc: _Accum,
     scene: Scene,
+    max_distance: float,
 ) -> Hits:
-    n = d.shape[0]
+    best, kind, index, face = acc.best, acc.kind, acc.index, acc.face
+    far = best > max_distance
+    if far.any():
+        best[far] = math.inf
+        kind[far] = KIND_MISS
+        index[far] = -1
+        face[far] = -1
+    n = best.shape[0]
     hit = kind != KIND_MISS
-    point = np.full((n, 3), np.nan)
-    point[hit] = o[hit] + d[hit] * best[hit, None]
+    point = np.empty((n, 3))
+    tt = np.where(hit, best, 0.0)
+    for a in range(3):
+        point[:, a] = np.where(hit, o[a] + d[a] * tt, np.nan)
     normal = np.zeros((n, 3))
     uv = np.zeros((n, 2))
 
@@ -266,14 +439,15 @@ def _finish(
 
     b = np.flatnonzero(kind == KIND_BOX)
     if b.size:
-        ax = face[b].astype(np.int64)
-        local = point[b] - scene.box_lo[index[b]]
-        normal[b, ax] = -np.sign(d[b, ax])
-        s_axis = np.where(ax == 0, 1, 0)
-        t_axis = np.where(ax == 2, 1, 2)
-        rows = np.arange(b.size)
-        uv[b, 0] = local[rows, s_axis]
-        uv[b, 1] = local[rows, t_axis]
+        ax = face[b]
+        ib = index[b]
+        lx = point[b, 0] - scene.box_lo[ib, 0]
+        ly = point[b, 1] - scene.box_lo[ib, 1]
+        lz = point[b, 2] - scene.box_lo[ib, 2]
+        for a in range(3):
+            normal[b, a] = np.where(ax == a, -np.sign(d[a][b]), 0.0)
+        uv[b, 0] = np.where(ax == 0, ly, lx)
+        uv[b, 1] = np.where(ax == 2, ly, lz)
 
     c = np.flatnonzero(kind == KIND_CYLINDER)
     if c.size:

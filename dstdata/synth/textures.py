@@ -16,10 +16,20 @@ import math
 from dataclasses import dataclass
 from enum import IntEnum
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["TILE", "Material", "MipTile", "TextureBank", "shade", "sky_colour", "to_uint8"]
+__all__ = [
+    "TILE",
+    "Material",
+    "MipTile",
+    "TextureBank",
+    "lambert",
+    "shade",
+    "sky_colour",
+    "to_uint8",
+]
 
 #: Texels per tile side (a power of two, so the mip pyramid halves down to 1×1).
 TILE = 256
@@ -48,66 +58,89 @@ class Material(IntEnum):
     METAL = 10
 
 
+_REMAP_COLS = 1024
+
+
+def _remap(atlas: F32, x: F32, y: F32) -> F32:
+    """Bilinear lookups of ``atlas`` at ``(x, y)`` (N,) texel coordinates (cv2.remap needs
+    2-D maps under 32767 per side, so the points are laid out in rows of 1024)."""
+    n = x.shape[0]
+    rows = -(-n // _REMAP_COLS)
+    mx = np.zeros(rows * _REMAP_COLS, dtype=np.float32)
+    my = np.zeros(rows * _REMAP_COLS, dtype=np.float32)
+    mx[:n] = x
+    my[:n] = y
+    out = cv2.remap(atlas, mx.reshape(rows, _REMAP_COLS), my.reshape(rows, _REMAP_COLS),
+                    cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    flat: F32 = out.reshape(rows * _REMAP_COLS, -1)[:n]
+    return flat[:, 0] if flat.shape[1] == 1 else flat
+
+
 @dataclass(frozen=True, eq=False)
 class MipTile:
-    """A periodic tile and its mip pyramid, flattened into one array.
+    """A periodic tile (1 to 4 channels) and its mip pyramid, packed into one atlas.
 
-    ``data`` (sum of level sizes²,) float32; ``offsets``/``sizes`` (L,) int64 per level;
-    ``period_m`` the metres one tile spans along the surface's ``s`` and ``t``.
+    Level ``l`` (``TILE >> l`` texels square) sits at columns ``x0[l] … x0[l] + n_l - 1`` with a
+    one-texel border on each side holding the wrapped-around texels, so bilinear lookups near
+    the tile's edge blend with the opposite edge, as a periodic tile should.
+    ``period_m`` is the metres one tile spans along the surface's ``s`` and ``t``.
     """
 
-    data: F32
-    offsets: NDArray[np.int64]
-    sizes: NDArray[np.int64]
+    atlas: F32
+    x0: F32
+    scale: F32
     period_m: tuple[float, float]
+    size: int
 
     @classmethod
     def from_tile(cls, tile: NDArray[np.floating], period_m: tuple[float, float]) -> MipTile:
-        """Build the pyramid of a square power-of-two ``tile`` by 2×2 averaging."""
+        """Build from a ``(S, S)`` or ``(S, S, C)`` tile, ``S`` a power of two."""
         level = np.asarray(tile, dtype=np.float64)
+        if level.ndim == 2:
+            level = level[..., None]
+        size = level.shape[0]
         levels = [level]
         while level.shape[0] > 1:
             level = 0.25 * (level[0::2, 0::2] + level[1::2, 0::2] + level[0::2, 1::2]
                             + level[1::2, 1::2])
             levels.append(level)
-        sizes = np.array([lv.shape[0] for lv in levels], dtype=np.int64)
-        offsets = np.concatenate([[0], np.cumsum(sizes**2)[:-1]]).astype(np.int64)
-        data = np.concatenate([lv.ravel() for lv in levels]).astype(np.float32)
-        return cls(data, offsets, sizes, (float(period_m[0]), float(period_m[1])))
-
-    def _bilinear(self, s: F64, t: F64, level: NDArray[np.int64]) -> F32:
-        n = self.sizes[level]
-        u = s * (n / self.period_m[0]) - 0.5
-        v = t * (n / self.period_m[1]) - 0.5
-        x0 = np.floor(u)
-        y0 = np.floor(v)
-        fx = (u - x0).astype(np.float32)
-        fy = (v - y0).astype(np.float32)
-        xi = x0.astype(np.int64) % n
-        yi = y0.astype(np.int64) % n
-        x1 = (xi + 1) % n
-        y1 = (yi + 1) % n
-        base = self.offsets[level]
-        r0 = base + yi * n
-        r1 = base + y1 * n
-        d = self.data
-        top = d[r0 + xi] * (1 - fx) + d[r0 + x1] * fx
-        bot = d[r1 + xi] * (1 - fx) + d[r1 + x1] * fx
-        out: F32 = top * (1 - fy) + bot * fy
-        return out
+        width = sum(lv.shape[0] + 2 for lv in levels)
+        atlas = np.zeros((size + 2, width, levels[0].shape[2]), dtype=np.float32)
+        x0 = []
+        col = 0
+        for lv in levels:
+            n = lv.shape[0]
+            atlas[: n + 2, col : col + n + 2] = np.pad(lv, ((1, 1), (1, 1), (0, 0)), mode="wrap")
+            x0.append(col + 1)
+            col += n + 2
+        if atlas.shape[2] == 1:
+            atlas = atlas[..., 0]
+        scale = 0.5 ** np.arange(len(levels))
+        return cls(np.ascontiguousarray(atlas), np.array(x0, dtype=np.float32),
+                   scale.astype(np.float32), (float(period_m[0]), float(period_m[1])), size)
 
     def sample(self, s: F64, t: F64, footprint_m: F64) -> F32:
         """Trilinear sample at surface coordinates ``s, t`` (N,) metres for pixels whose
-        footprint on the surface is ``footprint_m`` (N,) metres."""
-        texel = math.sqrt(self.period_m[0] * self.period_m[1]) / float(self.sizes[0])
-        lod = np.log2(np.maximum(footprint_m, 1e-9) / texel)
-        lod = np.clip(lod, 0.0, float(len(self.sizes) - 1))
-        l0 = np.floor(lod).astype(np.int64)
-        l1 = np.minimum(l0 + 1, len(self.sizes) - 1)
-        w = (lod - l0).astype(np.float32)
-        a = self._bilinear(s, t, l0)
-        b = self._bilinear(s, t, l1)
-        out: F32 = a * (1 - w) + b * w
+        footprint on the surface is ``footprint_m`` (N,) metres; (N,) or (N, C) float32."""
+        n0 = float(self.size)
+        texel = math.sqrt(self.period_m[0] * self.period_m[1]) / n0
+        top = float(len(self.x0) - 1)
+        lod = np.clip(np.log2(np.maximum(footprint_m, 1e-9) * (1.0 / texel)), 0.0, top)
+        lod = lod.astype(np.float32)
+        l0 = lod.astype(np.int32)
+        w = lod - l0
+        l1 = np.minimum(l0 + 1, int(top))
+        u = s * (n0 / self.period_m[0])
+        u = (u - n0 * np.floor(u * (1.0 / n0))).astype(np.float32)
+        v = t * (n0 / self.period_m[1])
+        v = (v - n0 * np.floor(v * (1.0 / n0))).astype(np.float32)
+        half = np.float32(0.5)
+        sa, sb = self.scale[l0], self.scale[l1]
+        a = _remap(self.atlas, u * sa - half + self.x0[l0], v * sa + half)
+        b = _remap(self.atlas, u * sb - half + self.x0[l1], v * sb + half)
+        if a.ndim == 2:
+            w = w[:, None]
+        out: F32 = a + (b - a) * w
         return out
 
 
@@ -176,17 +209,17 @@ class TextureBank:
         # Facades: one window per tile (window pitch × floor height).
         glass, frame = _windows(n, 0.28, 0.72, 0.3, 0.78, 0.03)
         wall = _brick(rng, n, 12, 40)
-        t["brick"] = MipTile.from_tile(np.where(frame > 0, 0.35, wall), (3.0, 3.2))
-        t["brick_glass"] = MipTile.from_tile(glass, (3.0, 3.2))
+        t["brick"] = MipTile.from_tile(np.dstack([np.where(frame > 0, 0.35, wall), glass]),
+                                       (3.0, 3.2))
         glass, frame = _windows(n, 0.2, 0.8, 0.25, 0.8, 0.025)
         plaster = 0.8 + 0.07 * fractal_noise(rng, n, 1.1) + 0.04 * fractal_noise(rng, n, 0.4)
-        t["plaster"] = MipTile.from_tile(np.where(frame > 0, 0.95, plaster), (3.6, 3.0))
-        t["plaster_glass"] = MipTile.from_tile(glass, (3.6, 3.0))
+        t["plaster"] = MipTile.from_tile(np.dstack([np.where(frame > 0, 0.95, plaster), glass]),
+                                         (3.6, 3.0))
         glass, frame = _windows(n, 0.06, 0.94, 0.15, 0.85, 0.02)
         seams = ((x * 2) % 1 < 0.015) | ((y * 3) % 1 < 0.02)
         panel = np.where(seams, 0.45, 0.72 + 0.06 * fractal_noise(rng, n, 0.9))
-        t["panel"] = MipTile.from_tile(np.where(frame > 0, 0.3, panel), (2.4, 3.6))
-        t["panel_glass"] = MipTile.from_tile(glass, (2.4, 3.6))
+        t["panel"] = MipTile.from_tile(np.dstack([np.where(frame > 0, 0.3, panel), glass]),
+                                       (2.4, 3.6))
         # Generic noise at several scales, glass reflections, cargo ribs, clouds.
         t["fine"] = MipTile.from_tile(fractal_noise(rng, n, 0.9), (2.0, 2.0))
         t["coarse"] = MipTile.from_tile(fractal_noise(rng, n, 1.3), (24.0, 24.0))
@@ -196,65 +229,61 @@ class TextureBank:
         return cls(t)
 
 
-def _lambert(normal: F64) -> F32:
+def lambert(normal: F64) -> F32:
+    """Diffuse lighting factor of unit world normals (N, 3): ambient plus the sun's share."""
     return (AMBIENT + (1.0 - AMBIENT) * np.maximum(normal @ SUN, 0.0)).astype(np.float32)
 
 
 def shade(
     bank: TextureBank,
-    material: NDArray[np.integer],
-    tint: F32,
-    uv: F64,
-    normal: F64,
+    material: int,
+    s: F64,
+    t: F64,
     footprint_m: F64,
-    paint: F32,
+    tint: F32,
+    paint: F32 | None = None,
 ) -> F32:
-    """Colour of surface hits: ``(N, 3)`` float32 RGB in ``[0, 1]``.
+    """Unlit colour of hits on one ``material``: ``(N, 3)`` float32 RGB in ``[0, 1]``.
 
-    ``material`` (N,) :class:`Material` values; ``tint`` (N, 3) float32 base colour;
-    ``uv`` (N, 2) surface coordinates (metres); ``normal`` (N, 3) unit world normals;
-    ``footprint_m`` (N,) pixel footprint on the surface (metres); ``paint`` (N,) lane-marking
-    coverage in ``[0, 1]`` (road only).
+    ``s, t`` (N,) surface coordinates (metres); ``footprint_m`` (N,) pixel footprint on the
+    surface (metres); ``tint`` (N, 3) or (1, 3) float32 base colour; ``paint`` (N,) lane-marking
+    coverage in ``[0, 1]`` (asphalt only).
     """
-    n = len(material)
-    out = np.zeros((n, 3), dtype=np.float32)
     tiles = bank.tiles
-    for mat in np.unique(material):
-        idx = np.flatnonzero(material == mat)
-        s, t, fp = uv[idx, 0], uv[idx, 1], footprint_m[idx]
-        base = tint[idx]
-        m = Material(int(mat))
-        if m is Material.ASPHALT:
-            g = tiles["asphalt"].sample(s, t, fp)
-            c = tiles["coarse"].sample(s, t, fp)
-            lum = (1.0 + 0.16 * g + 0.06 * c)[:, None]
-            p = paint[idx, None]
-            col = base * lum * (1 - p) + np.float32(0.86) * (1.0 + 0.04 * g[:, None]) * p
-        elif m is Material.SIDEWALK:
-            col = base * (1.0 + 0.07 * tiles["paving"].sample(s, t, fp))[:, None]
-        elif m in (Material.BRICK, Material.PLASTER, Material.PANEL):
-            key = m.name.lower()
-            wall = tiles[key].sample(s, t, fp)[:, None]
-            gl = tiles[key + "_glass"].sample(s, t, fp)[:, None]
-            refl = 0.16 + 0.07 * tiles["coarse"].sample(s * 3.0, t * 3.0, fp * 3.0)[:, None]
-            glass_col = np.array([0.55, 0.7, 0.95], dtype=np.float32) * refl
-            col = base * wall * (1 - gl) + glass_col * gl
-        elif m is Material.ROOF:
-            col = base * (0.8 + 0.12 * tiles["fine"].sample(s, t, fp))[:, None]
-        elif m is Material.CAR_PAINT:
-            f = tiles["fine"].sample(s, t, fp)
-            col = base * (1.0 + 0.07 * f + 0.05 * tiles["coarse"].sample(s * 8, t * 8, fp * 8))[
-                :, None
-            ]
-        elif m is Material.GLASS:
-            col = base * (1.0 + 0.35 * tiles["coarse"].sample(s * 6, t * 6, fp * 6))[:, None]
-        elif m is Material.TYRE:
-            col = base * (1.0 + 0.3 * tiles["fine"].sample(s, t, fp))[:, None]
-        elif m is Material.CARGO:
-            col = base * (1.0 + 0.1 * tiles["ribs"].sample(s, t, fp))[:, None]
-        else:  # METAL
-            col = base * (1.0 + 0.12 * tiles["fine"].sample(s * 2, t, fp * 2))[:, None]
-        out[idx] = col * _lambert(normal[idx])[:, None]
+    fp = footprint_m
+    base = tint
+    m = Material(int(material))
+    if m is Material.ASPHALT:
+        g = tiles["asphalt"].sample(s, t, fp)
+        c = tiles["coarse"].sample(s, t, fp)
+        lum = (1.0 + 0.16 * g + 0.06 * c)[:, None]
+        col = base * lum
+        if paint is not None:
+            p = paint[:, None]
+            col = col * (1 - p) + np.float32(0.86) * (1.0 + 0.04 * g[:, None]) * p
+    elif m is Material.SIDEWALK:
+        col = base * (1.0 + 0.07 * tiles["paving"].sample(s, t, fp))[:, None]
+    elif m in (Material.BRICK, Material.PLASTER, Material.PANEL):
+        wg = tiles[m.name.lower()].sample(s, t, fp)
+        wall, gl = wg[:, :1], wg[:, 1:]
+        refl = 0.16 + 0.07 * tiles["coarse"].sample(s * 3.0, t * 3.0, fp * 3.0)[:, None]
+        glass_col = np.array([0.55, 0.7, 0.95], dtype=np.float32) * refl
+        col = base * wall * (1 - gl) + glass_col * gl
+    elif m is Material.ROOF:
+        col = base * (0.8 + 0.12 * tiles["fine"].sample(s, t, fp))[:, None]
+    elif m is Material.CAR_PAINT:
+        f = tiles["fine"].sample(s, t, fp)
+        f2 = tiles["coarse"].sample(s * 8, t * 8, fp * 8)
+        col = base * (1.0 + 0.07 * f + 0.05 * f2)[:, None]
+    elif m is Material.GLASS:
+        col = base * (1.0 + 0.35 * tiles["coarse"].sample(s * 6, t * 6, fp * 6))[:, None]
+    elif m is Material.TYRE:
+        col = base * (1.0 + 0.3 * tiles["fine"].sample(s, t, fp))[:, None]
+    elif m is Material.CARGO:
+        col = base * (1.0 + 0.1 * tiles["ribs"].sample(s, t, fp))[:, None]
+    else:  # METAL
+        col = base * (1.0 + 0.12 * tiles["fine"].sample(s * 2, t, fp * 2))[:, None]
+    out: F32 = np.broadcast_to(col, (len(s), 3)).astype(np.float32)
     return out
 
 

@@ -25,7 +25,14 @@ from numpy.typing import NDArray
 from dstdata.errors import InvalidValueError
 from dstdata.synth import raycast as rc
 from dstdata.synth.recording import CameraSpec, LidarSpec
-from dstdata.synth.textures import Material, TextureBank, shade, sky_colour, to_uint8
+from dstdata.synth.textures import (
+    Material,
+    TextureBank,
+    lambert,
+    shade,
+    sky_colour,
+    to_uint8,
+)
 from dstdata.types import Pose
 
 __all__ = [
@@ -50,7 +57,6 @@ log = logging.getLogger(__name__)
 ROAD, SIDEWALK, BUILDING, POLE, SKY, CAR, TRUCK = 0, 1, 2, 5, 10, 13, 14
 
 F64 = NDArray[np.float64]
-_BLOCK_RAYS = 1 << 18
 _LIDAR_INTENSITY = {ROAD: 0.12, SIDEWALK: 0.22, BUILDING: 0.35, POLE: 0.55, CAR: 0.45,
                     TRUCK: 0.5}
 
@@ -270,14 +276,17 @@ class World:
         """
         raw = rc.cast(origins_world, directions_world, self._scene(t_s),
                       max_distance=max_distance)
+        return self._label(raw)
+
+    def _label(self, raw: rc.Hits) -> RayHits:
         n = raw.distance.shape[0]
         sem = np.full(n, SKY, dtype=np.uint8)
         inst = np.zeros(n, dtype=np.uint16)
         g = raw.kind == rc.KIND_GROUND
         if self.road is not None:
-            on_road = np.abs(raw.point[:, 1]) < self.road.half_width
-            sem[g] = np.where(on_road[g], ROAD, SIDEWALK)
-        b = raw.kind == rc.KIND_BOX
+            on_road = np.abs(raw.point[g, 1]) < self.road.half_width
+            sem[g] = np.where(on_road, ROAD, SIDEWALK)
+        b = np.flatnonzero(raw.kind == rc.KIND_BOX)
         sem[b] = self._sem[raw.index[b]]
         inst[b] = self._inst[raw.index[b]]
         sem[raw.kind == rc.KIND_CYLINDER] = POLE
@@ -291,49 +300,61 @@ class World:
             return paint
         fp = np.maximum(footprint_m, 1e-4)
         for ln in self.road.lines:
-            across = np.clip((0.5 * ln.width - np.abs(y - ln.y)) / fp + 0.5, 0.0, 1.0)
+            dy = np.abs(y - ln.y)
+            near = np.flatnonzero(dy < 0.5 * ln.width + fp)
+            if near.size == 0:
+                continue
+            f = fp[near]
+            across = np.clip((0.5 * ln.width - dy[near]) / f + 0.5, 0.0, 1.0)
             if ln.period > 0:
-                ph = np.mod(x, ln.period)
-                along = np.clip(np.minimum(ph, ln.dash - ph) / fp + 0.5, 0.0, 1.0)
-                along = np.where(ph < ln.dash, along, 0.0)
-                across = across * along
-            paint = np.maximum(paint, across.astype(np.float32))
+                ph = np.mod(x[near], ln.period)
+                along = np.clip(np.minimum(ph, ln.dash - ph) / f + 0.5, 0.0, 1.0)
+                across = across * np.where(ph < ln.dash, along, 0.0)
+            paint[near] = np.maximum(paint[near], across.astype(np.float32))
         return paint
 
     def _colour(self, hits: RayHits, dirs: F64, pixel_angle: float) -> NDArray[np.float32]:
+        """RGB (N, 3) float32 of camera rays ``dirs`` (N, 3) with their ``hits``."""
         raw = hits.raw
         n = raw.distance.shape[0]
+        kind, index = raw.kind, raw.index
+        # One material code per ray; the sky gets code -1.
+        code = np.full(n, -1, dtype=np.int16)
+        if self.road is not None:
+            g = kind == rc.KIND_GROUND
+            code[g] = np.where(hits.semantic[g] == ROAD, Material.ASPHALT, Material.SIDEWALK)
+        b = np.flatnonzero(kind == rc.KIND_BOX)
+        if b.size:
+            ib = index[b]
+            code[b] = np.where(raw.face[b] == 2, self._roof[ib], self._mat[ib])
+        code[kind == rc.KIND_CYLINDER] = Material.METAL
+        nrm = raw.normal
+        cos_inc = np.abs(dirs[:, 0] * nrm[:, 0] + dirs[:, 1] * nrm[:, 1] + dirs[:, 2] * nrm[:, 2])
+        with np.errstate(invalid="ignore"):
+            fp = raw.distance * pixel_angle / np.sqrt(np.maximum(cos_inc, 0.02))
         rgb = np.empty((n, 3), dtype=np.float32)
-        miss = raw.kind == rc.KIND_MISS
-        if miss.any():
-            rgb[miss] = sky_colour(self.textures, dirs[miss], pixel_angle)
-        hit = np.flatnonzero(~miss)
-        if hit.size == 0:
-            return rgb
-        kind = raw.kind[hit]
-        idx = raw.index[hit]
-        mat = np.full(hit.size, Material.METAL, dtype=np.int16)
-        tint = np.zeros((hit.size, 3), dtype=np.float32)
-        cos_inc = np.abs(np.einsum("ij,ij->i", dirs[hit], raw.normal[hit]))
-        fp = raw.distance[hit] * pixel_angle / np.sqrt(np.maximum(cos_inc, 0.02))
-        paint = np.zeros(hit.size, dtype=np.float32)
-        g = kind == rc.KIND_GROUND
-        if g.any() and self.road is not None:
-            p = raw.point[hit[g]]
-            road = np.abs(p[:, 1]) < self.road.half_width
-            mat[g] = np.where(road, Material.ASPHALT, Material.SIDEWALK)
-            tint[g] = np.where(road[:, None], np.float32(self.road.asphalt),
-                               np.float32(self.road.sidewalk))
-            paint[g] = np.where(road, self.lane_paint(p[:, 0], p[:, 1], fp[g]), 0.0)
-        b = kind == rc.KIND_BOX
-        if b.any():
-            top = raw.face[hit[b]] == 2
-            mat[b] = np.where(top, self._roof[idx[b]], self._mat[idx[b]])
-            tint[b] = self._col[idx[b]]
-        c = kind == rc.KIND_CYLINDER
-        if c.any():
-            tint[c] = np.array([self.poles[i].colour for i in idx[c]], dtype=np.float32)
-        rgb[hit] = shade(self.textures, mat, tint, raw.uv[hit], raw.normal[hit], fp, paint)
+        counts = np.bincount(code + 1, minlength=len(Material) + 1)
+        for c in np.flatnonzero(counts):
+            mat = int(c) - 1
+            idx = np.flatnonzero(code == mat)
+            if mat < 0:
+                rgb[idx] = sky_colour(self.textures, dirs[idx], pixel_angle)
+                continue
+            k = kind[idx[0]]
+            paint = None
+            if k == rc.KIND_GROUND and self.road is not None:
+                road = mat == Material.ASPHALT
+                tint = np.array([self.road.asphalt if road else self.road.sidewalk],
+                                dtype=np.float32)
+                if road:
+                    p = raw.point[idx]
+                    paint = self.lane_paint(p[:, 0], p[:, 1], fp[idx])
+            elif k == rc.KIND_BOX:
+                tint = self._col[index[idx]]
+            else:
+                tint = np.array([p.colour for p in self.poles], dtype=np.float32)[index[idx]]
+            col = shade(self.textures, mat, raw.uv[idx, 0], raw.uv[idx, 1], fp[idx], tint, paint)
+            rgb[idx] = col * lambert(nrm[idx])[:, None]
         return rgb
 
     # ------------------------------------------------------------------ sensors
@@ -348,33 +369,15 @@ class World:
         """
         k = camera.intrinsics
         w, h = k.width, k.height
-        r = world_T_camera.rotation
-        o = world_T_camera.translation.copy()
-        pixel_angle = 1.0 / math.sqrt(k.fx * k.fy)
-        image = np.empty((h, w, 3), dtype=np.uint8)
-        depth = np.empty((h, w), dtype=np.float32)
-        semantic = np.empty((h, w), dtype=np.uint8)
-        instance = np.empty((h, w), dtype=np.uint16)
-        xs = (np.arange(w, dtype=np.float64) - k.cx) / k.fx
-        rows = max(1, _BLOCK_RAYS // w)
-        for v0 in range(0, h, rows):
-            v1 = min(h, v0 + rows)
-            ys = (np.arange(v0, v1, dtype=np.float64) - k.cy) / k.fy
-            cam = np.empty((v1 - v0, w, 3))
-            cam[..., 0] = xs[None, :]
-            cam[..., 1] = ys[:, None]
-            cam[..., 2] = 1.0
-            cam = cam.reshape(-1, 3)
-            inv_norm = 1.0 / np.linalg.norm(cam, axis=1)
-            dirs = (cam * inv_norm[:, None]) @ r.T
-            hits = self.raycast(o, dirs, t_s)
-            z = hits.distance * inv_norm
-            z[~np.isfinite(z)] = 0.0
-            depth[v0:v1] = z.reshape(v1 - v0, w).astype(np.float32)
-            semantic[v0:v1] = hits.semantic.reshape(v1 - v0, w)
-            instance[v0:v1] = hits.instance.reshape(v1 - v0, w)
-            image[v0:v1] = to_uint8(self._colour(hits, dirs, pixel_angle)).reshape(v1 - v0, w, 3)
-        return image, depth, semantic, instance
+        raw, dirs, inv_norm = rc.cast_pinhole(
+            world_T_camera.translation, world_T_camera.rotation,
+            (k.fx, k.fy, k.cx, k.cy, w, h), self._scene(t_s))
+        hits = self._label(raw)
+        z = np.where(np.isfinite(hits.distance), hits.distance * inv_norm, 0.0)
+        depth = z.astype(np.float32).reshape(h, w)
+        rgb = self._colour(hits, dirs, 1.0 / math.sqrt(k.fx * k.fy))
+        image = to_uint8(rgb).reshape(h, w, 3)
+        return image, depth, hits.semantic.reshape(h, w), hits.instance.reshape(h, w)
 
     def scan(
         self, lidar: LidarSpec, world_T_lidar: Pose, t_s: float, *, rng_seed: int
