@@ -146,7 +146,7 @@ def key_sets(obj: Any, prefix: str = "") -> set[str]:
 def written(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Recording]:
     out = tmp_path_factory.mktemp("ddad")
     rec = make_recording(seed=1)
-    files = ddad.write([rec], out)
+    files = ddad.write([rec], out, image_format="png")
     assert all(f.is_file() for f in files)
     return out, rec
 
@@ -332,8 +332,8 @@ def test_calibration_and_poses_agree(written: tuple[Path, Recording]) -> None:
 def test_deterministic_and_seeded(tmp_path: Path, written: tuple[Path, Recording]) -> None:
     out1, _rec = written
     out2, out3 = tmp_path / "a", tmp_path / "b"
-    ddad.write([make_recording(seed=1)], out2)
-    ddad.write([make_recording(seed=2)], out3)
+    ddad.write([make_recording(seed=1)], out2, image_format="png")
+    ddad.write([make_recording(seed=2)], out3, image_format="png")
 
     def digest(root: Path) -> dict[str, str]:
         return {
@@ -350,7 +350,7 @@ def test_deterministic_and_seeded(tmp_path: Path, written: tuple[Path, Recording
 
 def test_splits_and_errors(tmp_path: Path) -> None:
     recs = [make_recording(seed=s, n_frames=1, name=f"d{s}") for s in range(4)]
-    ddad.write(recs, tmp_path / "four", image_format="jpg")
+    ddad.write(recs, tmp_path / "four")  # JPEG by default
     ds = json.loads((tmp_path / "four" / ddad.DATASET_JSON).read_text())
     assert {k: len(v["filenames"]) for k, v in ds["scene_splits"].items()} == {"0": 3, "1": 1}
     assert ds["scene_splits"]["1"]["filenames"][0].startswith("000003/scene_")
@@ -381,3 +381,89 @@ def test_splits_and_errors(tmp_path: Path) -> None:
             ],
             tmp_path / "y",
         )
+
+
+# --------------------------------------------------------------------------------------------
+# End to end: World -> record_drive -> write -> read back -> World.raycast
+
+
+def test_world_end_to_end(tmp_path: Path) -> None:
+    """Each LiDAR point, projected with the written calibration and per-datum poses, lands where
+    the camera ray hits the world at the point's camera z (±1 mm), for points on static
+    geometry that the camera sees (the LiDAR fires 90 ms after the camera; the ego moves)."""
+    from dstdata.synth.drive import record_drive
+    from dstdata.synth.world import World
+
+    world = World.generate(5)
+    preset = ddad.rig(size=(484, 304), cameras=["CAMERA_01", "CAMERA_09"])
+    lidar = LidarSpec(
+        preset.lidar.vehicle_T_lidar,
+        tuple(np.linspace(-25.0, 5.0, 16)),
+        1.0,
+        preset.lidar.min_range_m,
+        preset.lidar.max_range_m,
+        preset.lidar.time_offset_us,
+    )
+    t0 = 15_616_458_249_936_530
+    rec = record_drive(
+        world,
+        name="e2e",
+        seed=5,
+        cameras=preset.cameras,
+        lidar=lidar,
+        n_frames=2,
+        fps=preset.fps,
+        speed_mps=preset.speed_mps,
+        camera_height_m=preset.camera_height_m,
+        start_timestamp_us=t0,
+        start_x_m=60.0,
+    )
+    out = tmp_path / "ddad"
+    ddad.write([rec], out)
+    _, scene_path, scene, calib = load(out)
+    by_key = {d["key"]: d for d in scene["data"]}
+    moving = {i for i, m in world.moving_flags().items() if m}
+    n_static = n_match = 0
+    for s in scene["samples"]:
+        datums = [by_key[k] for k in s["datum_keys"]]
+        pc = datums[0]["datum"]["point_cloud"]
+        t_lidar = (int(Path(pc["filename"]).stem) - t0) / 1e6
+        w_v = pose_matrix(pc["pose"])
+        world_pts = np.load(scene_path.parent / pc["filename"])["data"][:, :3] @ w_v[:3, :3].T
+        world_pts += w_v[:3, 3]
+        # The points lie on the world's surfaces at the LiDAR's time (its origin from the rig).
+        origin = (w_v @ lidar.vehicle_T_lidar.matrix)[:3, 3]
+        seg = world_pts - origin
+        rng = np.linalg.norm(seg, axis=1)
+        hits = world.raycast(origin, seg, t_lidar)
+        np.testing.assert_allclose(hits.distance, rng, atol=1e-3)
+        lidar_moving = np.isin(hits.instance, list(moving))
+        for d in datums[1:]:
+            img = d["datum"]["image"]
+            k = calib["intrinsics"][calib["names"].index(d["id"]["name"])]
+            w_c = pose_matrix(img["pose"])
+            t_cam = (int(Path(img["filename"]).stem) - t0) / 1e6
+            cam = (world_pts - w_c[:3, 3]) @ w_c[:3, :3]
+            z = cam[:, 2]
+            zs = np.where(z > 0, z, 1)
+            u, v = k["fx"] * cam[:, 0] / zs + k["cx"], k["fy"] * cam[:, 1] / zs + k["cy"]
+            inside = (
+                (z > 0.5)
+                & (u > -0.5)
+                & (u < img["width"] - 0.5)
+                & (v > -0.5)
+                & (v < img["height"] - 0.5)
+                & ~lidar_moving
+            )
+            ray = np.stack([(u - k["cx"]) / k["fx"], (v - k["cy"]) / k["fy"], np.ones_like(u)], 1)
+            ray_w = ray[inside] @ w_c[:3, :3].T
+            h = world.raycast(w_c[:3, 3], ray_w, t_cam)
+            static = ~np.isin(h.instance, list(moving))
+            z_hit = h.distance / np.linalg.norm(ray_w, axis=1)  # ray has camera z = 1
+            zi = z[inside]
+            # Never behind the surface; equal to 1 mm unless something nearer occludes it.
+            assert np.all(z_hit[static] <= zi[static] + 1e-3)
+            n_static += int(static.sum())
+            n_match += int((np.abs(z_hit - zi) <= 1e-3)[static].sum())
+    assert n_static > 300
+    assert n_match > 0.8 * n_static

@@ -412,3 +412,115 @@ def test_devkit_map_pointcloud_to_image(written: tuple[Path, Recording]) -> None
         # from_file_multisweep walks the sweeps before the keyframe (none before the first).
         n_scan = len(rec.frames[j].lidar.points)
         assert s["n_multisweep"] > n_scan if j else s["n_multisweep"] <= n_scan
+
+
+# --------------------------------------------------------------------------------------------
+# End to end: World -> record_drive -> write -> read back -> World.raycast (and the devkit)
+
+T0 = 1_532_402_927_612_404
+
+
+@pytest.fixture(scope="module")
+def world_written(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Recording, Any]:
+    from dstdata.synth.drive import record_drive
+    from dstdata.synth.world import World
+
+    world = World.generate(11)
+    preset = nuscenes.rig(size=(400, 225))
+    lidar = LidarSpec(
+        preset.lidar.vehicle_T_lidar,
+        preset.lidar.elevations_deg,
+        1.0,
+        preset.lidar.min_range_m,
+        preset.lidar.max_range_m,
+        preset.lidar.time_offset_us,
+    )
+    rec = record_drive(
+        world,
+        name="e2e",
+        seed=11,
+        cameras=preset.cameras,
+        lidar=lidar,
+        n_frames=7,
+        fps=preset.fps,
+        speed_mps=preset.speed_mps,
+        camera_height_m=preset.camera_height_m,
+        start_timestamp_us=T0,
+        start_x_m=40.0,
+    )
+    out = tmp_path_factory.mktemp("nuscenes_world")
+    nuscenes.write([rec], out)
+    return out, rec, world
+
+
+def test_world_end_to_end(world_written: tuple[Path, Recording, Any]) -> None:
+    """Through the tables alone (LiDAR -> ego(t_lidar) -> global -> ego(t_cam) -> camera), each
+    projected point's camera ray hits the world at the point's camera z (±1 mm), for points on
+    static geometry that the camera sees."""
+    out, _, world = world_written
+    t = tables(out)
+    cs = {r["token"]: r for r in t["calibrated_sensor"]}
+    ego = {r["token"]: r for r in t["ego_pose"]}
+    sd = t["sample_data"]
+    cams = [r for r in sd if r["fileformat"] == "jpg"]
+    lids = [r for r in sd if r["fileformat"] == "pcd"]
+    moving = [i for i, m in world.moving_flags().items() if m]
+    n_static = n_match = 0
+    for r_c, r_l in zip(cams, lids, strict=True):
+        g_l = rt(ego[r_l["ego_pose_token"]]) @ rt(cs[r_l["calibrated_sensor_token"]])
+        g_c = rt(ego[r_c["ego_pose_token"]]) @ rt(cs[r_c["calibrated_sensor_token"]])
+        assert r_l["timestamp"] - r_c["timestamp"] == nuscenes.rig().lidar.time_offset_us
+        pts = np.fromfile(out / r_l["filename"], dtype="<f4").reshape(-1, 5)[:, :3]
+        world_pts = pts.astype(np.float64) @ g_l[:3, :3].T + g_l[:3, 3]
+        seg = world_pts - g_l[:3, 3]
+        hits = world.raycast(g_l[:3, 3], seg, (r_l["timestamp"] - T0) / 1e6)
+        np.testing.assert_allclose(hits.distance, np.linalg.norm(seg, axis=1), atol=1e-3)
+        c_w = np.linalg.inv(g_c)
+        p = world_pts @ c_w[:3, :3].T + c_w[:3, 3]
+        k = np.array(cs[r_c["calibrated_sensor_token"]]["camera_intrinsic"])
+        z = p[:, 2]
+        zs = np.where(z > 0, z, 1)
+        u, v = (p @ k.T)[:, 0] / zs, (p @ k.T)[:, 1] / zs
+        inside = (
+            (z > 0.5)
+            & (u > -0.5)
+            & (u < r_c["width"] - 0.5)
+            & (v > -0.5)
+            & (v < r_c["height"] - 0.5)
+            & ~np.isin(hits.instance, moving)
+        )
+        ray = np.linalg.solve(k, np.stack([u, v, np.ones_like(u)])[:, inside]).T
+        ray_w = ray @ g_c[:3, :3].T
+        h = world.raycast(g_c[:3, 3], ray_w, (r_c["timestamp"] - T0) / 1e6)
+        static = ~np.isin(h.instance, moving)
+        z_hit = h.distance / np.linalg.norm(ray_w, axis=1)
+        zi = z[inside]
+        assert np.all(z_hit[static] <= zi[static] + 1e-3)  # never behind the surface
+        n_static += int(static.sum())
+        n_match += int((np.abs(z_hit - zi) <= 1e-3)[static].sum())
+    assert n_static > 300
+    assert n_match > 0.8 * n_static
+
+
+@pytest.mark.devkit
+def test_devkit_on_world_recording(world_written: tuple[Path, Recording, Any]) -> None:
+    """The devkit on a tree recorded in the procedural world: same projections as the
+    recording's own poses give (1e-3 px)."""
+    if not DEVKIT_PY.exists():
+        pytest.skip(f"{DEVKIT_PY} is absent; build it with `bash .ci/devkit-env.sh`")
+    out, rec, _ = world_written
+    proc = subprocess.run(
+        [str(DEVKIT_PY), str(CHECK), str(out), nuscenes.VERSION],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    res = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert res["n_samples"] == 2
+    for s, j in zip(res["samples"], (0, 6), strict=True):
+        uv, z = expected_projection(rec, j)
+        assert len(uv) > 100
+        np.testing.assert_allclose(np.array(s["uv"]), uv, atol=1e-3, rtol=0)
+        np.testing.assert_allclose(np.array(s["depth"]), z, atol=1e-4, rtol=0)

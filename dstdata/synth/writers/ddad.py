@@ -6,7 +6,7 @@ Layout written under ``out`` (one scene folder per recording, numbered in input 
     000000/
       scene_<sha1 of its JSON>.json       Scene: samples + data (datums, by key)
       calibration/<sha1 of its JSON>.json names, intrinsics, extrinsics (parallel)
-      rgb/CAMERA_01/<timestamp_us>.png    one image per camera and sample (RGB PNG, or JPEG)
+      rgb/CAMERA_01/<timestamp_us>.jpg    one image per camera and sample (JPEG q95, or PNG)
       point_cloud/LIDAR/<timestamp_us>.npz  key ``data``: float64 (N, 4) X, Y, Z, INTENSITY
     000001/ ...
 
@@ -415,13 +415,15 @@ def write(
     out: Path,
     *,
     splits: Mapping[str, str] | None = None,
-    image_format: str = "png",
+    image_format: str = "jpg",
 ) -> list[Path]:
     """Write ``recordings`` (one scene each) as a DGP dataset under ``out``; return the files.
 
     ``splits`` maps recording names to ``train | val | test | train_overfit`` (default: the last
-    quarter of the scenes is val, the rest train); ``image_format`` is ``png`` (DDAD) or ``jpg``
-    (the dgp fixture).  Existing files of the same names are replaced.
+    quarter of the scenes is val, the rest train); ``image_format`` is ``jpg`` (quality 95, as
+    the real dgp sample ships; fast) or ``png`` (lossless, as the DDAD release ships; ~0.2 s of
+    CPU per 1936×1216 image, so 20 frames of six cameras take ~25 s of CPU).  Existing files of
+    the same names are replaced.
     """
     if not recordings:
         raise UsageError("no recordings to write; expected at least one")
