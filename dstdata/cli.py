@@ -90,7 +90,89 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     return 1 if errors else 0
 
 
-COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_info, _add_validate]
+# -- synth --------------------------------------------------------------------------------
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size {text!r}: expected WxH, e.g. 1242x375") from None
+    return w, h
+
+
+def _add_synth(sub: argparse._SubParsersAction) -> None:
+    from dstdata.synth.writers import WRITERS
+
+    p = sub.add_parser("synth", help="write a synthetic drive in a dataset's native layout")
+    p.add_argument("--format", required=True, choices=sorted(WRITERS))
+    p.add_argument("--out", required=True, help="output folder (must be empty)")
+    p.add_argument("--frames", type=int, default=20, help="frames per sequence (default 20)")
+    p.add_argument("--sequences", type=int, default=1, help="number of drives (default 1)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--size", type=_size, help="image size WxH (default: the dataset's own)")
+    focal = p.add_mutually_exclusive_group()
+    focal.add_argument("--fov-deg", type=float, help="horizontal field of view in degrees")
+    focal.add_argument("--fx", type=float, help="focal length in pixels")
+    p.add_argument("--camera-height", type=float, help="camera height above the road, metres")
+    p.add_argument("--overwrite", action="store_true", help="replace a non-empty --out")
+    p.set_defaults(handler=_cmd_synth)
+
+
+def _cmd_synth(args: argparse.Namespace) -> int:
+    from dstdata.synth import SynthConfig, synthesize
+
+    config = SynthConfig(
+        frames=args.frames,
+        sequences=args.sequences,
+        seed=args.seed,
+        size=args.size,
+        fov_deg=args.fov_deg,
+        fx=args.fx,
+        camera_height_m=args.camera_height,
+    )
+    progress = _progress(config.frames * config.sequences, f"synth {args.format}")
+    files = synthesize(args.format, args.out, config, overwrite=args.overwrite, progress=progress)
+    print(f"wrote {len(files)} files ({args.format}) under {args.out}")
+    return 0
+
+
+# -- demo ---------------------------------------------------------------------------------
+def _add_demo(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="the main job on the embedded synthetic world: drive, store, validate, summarize",
+    )
+    p.add_argument("--out", default="demo-store", help="store to write (default demo-store)")
+    p.add_argument("--frames", type=int, default=12, help="frames per sequence (default 12)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--overwrite", action="store_true", help="replace an existing demo store")
+    p.set_defaults(handler=_cmd_demo)
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from dstdata.demo import run_demo
+    from dstdata.info import format_table
+
+    rows, findings = run_demo(
+        args.out,
+        frames=args.frames,
+        seed=args.seed,
+        overwrite=args.overwrite,
+        progress=_progress(2 * args.frames, "demo: rendering"),
+    )
+    print(format_table(rows))
+    for f in findings:
+        print(f)
+    errors = sum(f.severity == "error" for f in findings)
+    print(f"validate: {'OK' if not errors else 'FAILED'} ({errors} error(s)); store at {args.out}")
+    return 1 if errors else 0
+
+
+COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
+    _add_demo,
+    _add_info,
+    _add_validate,
+    _add_synth,
+]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -48,7 +48,11 @@ def make_frame(
 
 
 def make_frames(
-    n: int, *, sequences: int = 1, size: tuple[int, int] = (48, 24), seed: int = 0,
+    n: int,
+    *,
+    sequences: int = 1,
+    size: tuple[int, int] = (48, 24),
+    seed: int = 0,
     semantic: bool = False,
 ) -> list[Frame]:
     """``n`` frames split evenly over ``sequences`` sequences, in sequence then time order."""

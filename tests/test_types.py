@@ -96,7 +96,7 @@ def test_frame_checks_shapes_and_depth() -> None:
               sequence="s", frame_key="k", camera="c", timestamp_us=0)
     bad = f.depth.copy()
     bad[0, 0] = np.nan
-    with pytest.raises(ShapeError, match="frame d/s/k .*NaN"):
+    with pytest.raises(ShapeError, match=r"frame d/s/k .*NaN"):
         Frame(image=f.image, intrinsics=f.intrinsics, dataset="d", sequence="s", frame_key="k",
               camera="c", timestamp_us=0, depth=bad, depth_kind="lidar")
     with pytest.raises(ShapeError, match="depth_kind='lidar' but no depth"):

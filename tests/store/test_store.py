@@ -86,7 +86,8 @@ def test_unknown_format_version_names_both(store: Store) -> None:
     m = json.loads(path.read_text())
     m["format_version"] = 7
     path.write_text(json.dumps(m))
-    with pytest.raises(SchemaVersionError, match=r"version 7 is not supported.*reads version\(s\) 1"):
+    msg = r"version 7 is not supported.*reads version\(s\) 1"
+    with pytest.raises(SchemaVersionError, match=msg):
         open_store(store.url)
 
 

@@ -23,6 +23,7 @@ from dstdata.synth.writers import RigPreset
 from dstdata.types import Pose
 
 CAR_ID = 7
+X0 = 40.0  # where the ego starts along the road (m): the first pose is not the origin
 TRUCK_ID = 300
 ROAD, SIDEWALK, BUILDING, SKY, CAR, TRUCK = 0, 1, 2, 10, 13, 14
 START_US = int(
@@ -35,10 +36,10 @@ _COLOURS = {ROAD: (90, 90, 95), SIDEWALK: (170, 160, 150), BUILDING: (150, 110, 
 
 def boxes(t_s: float) -> list[tuple[NDArray[np.float64], NDArray[np.float64], int, int]]:
     """``(lo, hi, semantic, instance)`` axis-aligned boxes at time ``t_s`` (seconds)."""
-    car_x = 12.0 + 3.0 * t_s
+    car_x = X0 + 12.0 + 3.0 * t_s
     return [
         (np.array([car_x, 1.8, 0.0]), np.array([car_x + 4.2, 3.6, 1.5]), CAR, CAR_ID),
-        (np.array([22.0, -3.9, 0.0]), np.array([30.0, -1.6, 3.2]), TRUCK, TRUCK_ID),
+        (np.array([X0 + 22.0, -3.9, 0.0]), np.array([X0 + 30.0, -1.6, 3.2]), TRUCK, TRUCK_ID),
     ]
 
 
@@ -77,7 +78,7 @@ def raycast(
 
 def ego_pose(t_s: float) -> Pose:
     """world_T_vehicle at ``t_s``: a gentle S-curve along x with small roll and pitch."""
-    x, y = 8.0 * t_s, 0.3 * math.sin(0.5 * t_s)
+    x, y = X0 + 8.0 * t_s, 0.3 * math.sin(0.5 * t_s)
     yaw = math.atan2(0.15 * math.cos(0.5 * t_s), 8.0)
     roll, pitch = 0.01 * math.sin(t_s), 0.005 * math.cos(t_s)
     cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
