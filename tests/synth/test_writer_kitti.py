@@ -244,6 +244,24 @@ def test_lidar_projects_exactly_onto_the_rendered_ray(written, camera: str) -> N
 # ------------------------------------------------------------------------ depth benchmark
 
 
+def _nearest_point_map(rec: Recording, i: int, camera: str) -> np.ndarray:
+    """velodyne_raw by brute force: each pixel keeps the nearest forward point's camera z."""
+    frame, spec = rec.frames[i], rec.camera(camera)
+    k = spec.intrinsics
+    pts = frame.lidar.points[frame.lidar.points[:, 0] > 0, :3].astype(float)
+    cam_T_l = frame.cameras[camera].world_T_camera.inverse() @ frame.lidar.world_T_lidar
+    p = cam_T_l.apply(pts)
+    p = p[p[:, 2] > 0.1]
+    u = np.rint(k.fx * p[:, 0] / p[:, 2] + k.cx).astype(int)
+    v = np.rint(k.fy * p[:, 1] / p[:, 2] + k.cy).astype(int)
+    out = np.full((k.height, k.width), np.inf)
+    for uu, vv, z in zip(u, v, p[:, 2], strict=True):
+        if 0 <= uu < k.width and 0 <= vv < k.height:
+            out[vv, uu] = min(out[vv, uu], z)
+    out[np.isinf(out)] = 0
+    return out
+
+
 def test_annotated_depth_benchmark_layout_and_values(written) -> None:
     out, recs, _ = written
     for rec, split, drive, frames in (
@@ -264,6 +282,9 @@ def test_annotated_depth_benchmark_layout_and_values(written) -> None:
                 assert np.abs(gt[valid] / 256.0 - exact[valid]).max() <= 1 / 512 + 1e-6
                 assert valid.sum() > (raw > 0).sum() > 0.05 * raw.size  # denser than one sweep
                 assert not (gt[exact == 0] > 0).any()  # no depth in the sky
+                expect = _nearest_point_map(rec, i, camera)
+                assert np.array_equal(raw > 0, expect > 0)
+                assert np.abs(raw / 256.0 - expect).max() <= 1 / 512 + 1e-6
     assert not (out / "train" / TEST).exists()
     assert not (out / DATE / "proj_depth").exists()
 

@@ -42,7 +42,9 @@ and angular rates are finite differences of the poses.
 pixels hit by the LiDAR sweeps of this frame and its ±5 neighbours (each projected with the
 exact poses of its own instant) take the renderer's *exact* z-depth at that pixel, so the
 map is denser than one sweep (as the real accumulated maps are) and exact even on moving
-objects.  ``velodyne_raw`` is the single sweep projected with a z-buffer (nearest wins).  As
+objects.  ``velodyne_raw`` is the single sweep projected with a z-buffer (nearest wins).  Both
+use the points in front of the Velodyne (x > 0, monodepth2's filter) rounded to the nearest
+pixel centre, with camera z > 0.1 m.  As
 in the benchmark, maps skip the first and last 5 frames of a drive — except for drives shorter
 than 11 frames, which get a map for every frame so tiny fixtures still carry ground truth.
 
