@@ -327,9 +327,8 @@ def _pixel_rects(
     z = np.where(valid, np.maximum(pts[..., 2], _NEAR), 1.0)
     u = np.where(valid, fx * pts[..., 0] / z + cx, np.nan)
     v = np.where(valid, fy * pts[..., 1] / z + cy, np.nan)
-    anyv = valid.any(axis=1)
+    anyv: NDArray[np.bool_] = np.asarray(valid.any(axis=1))
     with np.errstate(invalid="ignore"):
-        u = np.where(valid, u, np.nan)
         lims = np.array([width - 1, height - 1], dtype=np.float64)
         umin = np.nanmin(np.where(anyv[:, None], u, 0.0), axis=1)
         umax = np.nanmax(np.where(anyv[:, None], u, 0.0), axis=1)

@@ -72,7 +72,7 @@ def _remap(atlas: F32, x: F32, y: F32) -> F32:
     my[:n] = y
     out = cv2.remap(atlas, mx.reshape(rows, _REMAP_COLS), my.reshape(rows, _REMAP_COLS),
                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    flat: F32 = out.reshape(rows * _REMAP_COLS, -1)[:n]
+    flat: F32 = np.asarray(out, dtype=np.float32).reshape(rows * _REMAP_COLS, -1)[:n]
     return flat[:, 0] if flat.shape[1] == 1 else flat
 
 
@@ -130,10 +130,10 @@ class MipTile:
         l0 = lod.astype(np.int32)
         w = lod - l0
         l1 = np.minimum(l0 + 1, int(top))
-        u = s * (n0 / self.period_m[0])
-        u = (u - n0 * np.floor(u * (1.0 / n0))).astype(np.float32)
-        v = t * (n0 / self.period_m[1])
-        v = (v - n0 * np.floor(v * (1.0 / n0))).astype(np.float32)
+        us = s * (n0 / self.period_m[0])
+        u: F32 = (us - n0 * np.floor(us * (1.0 / n0))).astype(np.float32)
+        vs = t * (n0 / self.period_m[1])
+        v: F32 = (vs - n0 * np.floor(vs * (1.0 / n0))).astype(np.float32)
         half = np.float32(0.5)
         sa, sb = self.scale[l0], self.scale[l1]
         a = _remap(self.atlas, u * sa - half + self.x0[l0], v * sa + half)
@@ -164,7 +164,9 @@ def _grid(size: int) -> tuple[F64, F64]:
     return np.meshgrid(c, c)  # (x, y) in [0, 1), x along s (columns), y along t (rows)
 
 
-def _windows(size: int, s0: float, s1: float, t0: float, t1: float, frame: float) -> tuple[F64, F64]:
+def _windows(
+    size: int, s0: float, s1: float, t0: float, t1: float, frame: float
+) -> tuple[F64, F64]:
     """Window mask (1 = glass) and frame mask of one window per tile, tile-relative extents."""
     x, y = _grid(size)
     glass = ((x > s0) & (x < s1) & (y > t0) & (y < t1)).astype(np.float64)
@@ -266,7 +268,7 @@ def shade(
     elif m in (Material.BRICK, Material.PLASTER, Material.PANEL):
         wg = tiles[m.name.lower()].sample(s, t, fp)
         wall, gl = wg[:, :1], wg[:, 1:]
-        refl = 0.16 + 0.07 * tiles["coarse"].sample(s * 3.0, t * 3.0, fp * 3.0)[:, None]
+        refl: F32 = 0.16 + 0.07 * tiles["coarse"].sample(s * 3.0, t * 3.0, fp * 3.0)[:, None]
         glass_col = np.array([0.55, 0.7, 0.95], dtype=np.float32) * refl
         col = base * wall * (1 - gl) + glass_col * gl
     elif m is Material.ROOF:

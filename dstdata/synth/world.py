@@ -81,8 +81,9 @@ class Box:
     roof: int | None = None
 
     def __post_init__(self) -> None:
-        if len(self.lo) != 3 or len(self.hi) != 3 or not all(
-            math.isfinite(a) and math.isfinite(b) and a < b for a, b in zip(self.lo, self.hi)
+        lo, hi = self.lo, self.hi
+        if len(lo) != 3 or len(hi) != 3 or not all(
+            math.isfinite(a) and math.isfinite(b) and a < b for a, b in zip(lo, hi, strict=True)
         ):
             raise InvalidValueError(
                 f"Box lo={self.lo} hi={self.hi}: expected finite 3-vectors with lo < hi on "
@@ -549,7 +550,7 @@ def _vehicles(rng: np.random.Generator, x0: float, x1: float, length_m: float,
     # Moving: round robin over the three non-ego lanes; one speed per lane (no overtaking).
     period = x1 - x0
     per_lane = [n_moving // 3 + (1 if i < n_moving % 3 else 0) for i in range(3)]
-    for (lane_y, heading), count in zip(_MOVING_LANES, per_lane):
+    for (lane_y, heading), count in zip(_MOVING_LANES, per_lane, strict=True):
         if count == 0:
             continue
         speed = float(rng.uniform(7.0, 14.0))

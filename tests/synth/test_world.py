@@ -75,7 +75,11 @@ def test_ground_depth_matches_hand_formula() -> None:
     expect = h * SMALL.fy / (rows[below] - SMALL.cy)
     np.testing.assert_allclose(depth[below, 37], expect, rtol=1e-6)
     assert np.all(depth[~below] == 0) and np.all(sem[~below] == SKY)
-    assert np.all(sem[below, 75:85] == ROAD)
+    # Lateral position of each ground pixel: world y = −x_cam = −(u − cx)/fx · z.
+    y = -(np.arange(160)[None, :] - SMALL.cx) / SMALL.fx * depth[below]
+    expect_sem = np.where(np.abs(y) < Road().half_width, ROAD, SIDEWALK)
+    inner = np.abs(np.abs(y) - Road().half_width) > 1e-6
+    np.testing.assert_array_equal(sem[below][inner], expect_sem[inner])
 
 
 def test_box_depth_under_pitch_and_yaw() -> None:
@@ -227,7 +231,8 @@ def test_ddad_style_lidar_after_camera() -> None:
     dx = f.world_T_vehicle_lidar_time.translation - f.world_T_vehicle_camera_time.translation
     np.testing.assert_allclose(dx, [12.0 * 0.09, 0.0, 0.0], atol=1e-9)
     checked, agree = _reproject_check(world, rec, static_only=True)
-    assert checked > 500 and agree / checked > 0.95
+    # (the LiDAR is 1 m ahead of where it was at the camera time: more parallax occlusion)
+    assert checked > 500 and agree / checked > 0.9
     # Moving vehicles moved during those 90 ms: their points do not land on the camera's hit.
     all_checked, all_agree = _reproject_check_moving(world, rec)
     assert all_checked > 20

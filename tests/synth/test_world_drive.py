@@ -125,7 +125,8 @@ def test_moving_vehicles_move_parked_ones_do_not() -> None:
         _, _, _, i0 = world.render(spec, w_T_c, 0.0)
         _, _, _, i1 = world.render(spec, w_T_c, 0.2)
         ids = set(np.unique(i0).tolist()) - {0}
-        if any(flags[i] for i in ids) and any(not flags[i] for i in ids):
+        if any(flags[i] and (i0 == i).sum() >= 30 for i in ids) and any(
+                not flags[i] for i in ids):
             break
     else:
         pytest.fail("no view with both parked and moving vehicles")
@@ -133,7 +134,8 @@ def test_moving_vehicles_move_parked_ones_do_not() -> None:
     for i in ids:
         m0, m1 = i0 == i, i1 == i
         if flags[i]:
-            assert not np.array_equal(m0, m1)
+            if m0.sum() >= 30:  # big enough to shift by whole pixels in 0.2 s
+                assert not np.array_equal(m0, m1)
         else:  # a parked car only changes where a moving one passes in front of it
             other = np.where(m0, i1, i0)[m0 != m1]
             assert np.all(np.isin(other, movers))
