@@ -135,6 +135,73 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- ingest -------------------------------------------------------------------------------
+def _add_ingest(sub: argparse._SubParsersAction) -> None:
+    from dstdata.ingest import ON_ERROR
+    from dstdata.sources import SOURCES
+
+    p = sub.add_parser("ingest", help="read a dataset as it ships and write a native domain")
+    p.add_argument("dataset", choices=sorted(SOURCES))
+    p.add_argument("root", help="the dataset's root folder")
+    p.add_argument("--store", required=True, help="store path or fsspec URL (created if absent)")
+    p.add_argument("--domain", help="domain name (default: the dataset name)")
+    p.add_argument("--camera", help="the dataset's own camera name (default: its front camera)")
+    split = p.add_mutually_exclusive_group()
+    split.add_argument("--split", help="a named split of the dataset")
+    split.add_argument("--split-file", help="a split file in the dataset's own syntax")
+    p.add_argument("--workers", type=int, default=1, help="decoding processes (default 1)")
+    p.add_argument("--limit", type=int, help="ingest only the first N planned frames")
+    p.add_argument(
+        "--on-error",
+        choices=ON_ERROR,
+        default="raise",
+        help="raise: stop at the first bad frame; skip: leave it out and report it",
+    )
+    p.add_argument("--shard-frames", type=int, default=16, help="frames per shard (default 16)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing domain")
+    p.set_defaults(handler=_cmd_ingest)
+
+
+def _cmd_ingest(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from dstdata.ingest import ingest
+    from dstdata.sources import SourceOptions, open_source
+    from dstdata.store import create_store
+
+    options = SourceOptions(
+        camera=args.camera,
+        split=args.split,
+        split_file=Path(args.split_file) if args.split_file else None,
+    )
+    source = open_source(args.dataset, args.root, options)
+    store = create_store(args.store)
+    planned = len(source.plan()) if args.limit is None else args.limit
+    res = ingest(
+        source,
+        store,
+        args.domain or args.dataset,
+        workers=args.workers,
+        limit=args.limit,
+        on_error=args.on_error,
+        overwrite=args.overwrite,
+        shard_frames=args.shard_frames,
+        progress=_progress(planned, f"ingest {args.dataset}"),
+    )
+    if res.unchanged:
+        print(
+            f"domain {res.domain}: already holds this ingest ({res.frames} frames); nothing to do"
+        )
+    else:
+        print(
+            f"domain {res.domain}: {res.frames} frames, {res.written} shards written"
+            + (f", {res.resumed} resumed" if res.resumed else "")
+        )
+    for s in res.skipped:
+        print(f"skipped {s['frame']}: {s['error']}: {s['message']}")
+    return 0
+
+
 # -- demo ---------------------------------------------------------------------------------
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -170,6 +237,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_demo,
     _add_info,
+    _add_ingest,
     _add_validate,
     _add_synth,
 ]

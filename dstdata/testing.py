@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from dstdata.errors import CorruptFileError
+from dstdata.sources.base import FrameRef
 from dstdata.types import Frame, Intrinsics, Pose
 
-__all__ = ["make_frame", "make_frames"]
+__all__ = ["FakeSource", "make_frame", "make_frames"]
 
 
 def make_frame(
@@ -61,3 +63,60 @@ def make_frames(
         make_frame(i, sequence=f"seq{i // per}", size=size, seed=seed, semantic=semantic)
         for i in range(n)
     ]
+
+
+class FakeSource:
+    """An in-memory :class:`~dstdata.sources.Source` of :func:`make_frame` frames.
+
+    ``fail`` names frame indices whose load raises a :class:`CorruptFileError`, as a damaged
+    file would.
+    """
+
+    name = "fake"
+
+    def __init__(
+        self,
+        n: int = 10,
+        *,
+        sequences: int = 2,
+        size: tuple[int, int] = (48, 24),
+        fail: frozenset[int] = frozenset(),
+        seed: int = 0,
+    ) -> None:
+        from pathlib import Path
+
+        self.root = Path("/fake")
+        self.n, self.sequences, self.size, self.fail, self.seed = n, sequences, size, fail, seed
+
+    @property
+    def arrays(self) -> tuple[str, ...]:
+        return ("depth", "image", "semantic")
+
+    def plan(self) -> list[FrameRef]:
+        per = -(-self.n // self.sequences)
+        return [
+            FrameRef(
+                sequence=f"seq{i // per}",
+                frame_key=f"{i:010d}",
+                camera="cam0",
+                timestamp_us=i * 100_000,
+                width=self.size[0],
+                height=self.size[1],
+                split="train",
+                files=(f"seq{i // per}/{i:010d}.png",),
+                payload={"i": i},
+            )
+            for i in range(self.n)
+        ]
+
+    def load(self, ref: FrameRef) -> Frame:
+        i = int(ref.payload["i"])
+        if i in self.fail:
+            raise CorruptFileError(
+                f"/fake/{ref.files[0]} (frame {ref.name}, field image): "
+                "cannot be decoded as an image"
+            )
+        return make_frame(i, sequence=ref.sequence, size=self.size, seed=self.seed, semantic=True)
+
+    def domain_attrs(self) -> dict[str, object]:
+        return {"dataset": "fake", "camera": "cam0", "depth_cap_m": 80.0}

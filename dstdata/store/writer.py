@@ -185,16 +185,24 @@ class DomainWriter:
         shard: int,
         frames: Sequence[Frame],
         extra: Sequence[Mapping[str, Any]] | None = None,
+        *,
+        cursor: Mapping[str, Any] | None = None,
+        final: bool = False,
     ) -> None:
         """Write every frame of ``shard`` (all of them, in index order) and commit the shard.
 
         ``extra`` gives per-frame values for extra table columns (derived domains:
-        ``source_domain``, ``source_frame``, ``affine``).
+        ``source_domain``, ``source_frame``, ``affine``).  ``cursor`` is a small JSON record
+        stored with the shard (an ingest's position in its input, read back by
+        :meth:`resume_cursor`).  ``final`` allows a shorter last shard when the domain ends
+        up with fewer frames than planned (frames skipped at ingest).
         """
         s = self.spec
         rng = s.shard_range(shard) if 0 <= shard < s.n_shards else range(0)
         if not rng:
             raise UsageError(f"domain {self.name!r}: shard {shard} outside [0, {s.n_shards})")
+        if final and 0 < len(frames) < len(rng):
+            rng = range(rng.start, rng.start + len(frames))
         if len(frames) != len(rng) or (extra is not None and len(extra) != len(rng)):
             raise ShapeError(
                 f"domain {self.name!r}: shard {shard} holds frames {rng.start}..{rng.stop - 1} "
@@ -212,11 +220,40 @@ class DomainWriter:
                     frame, index=i, checksum=checksum, extra=None if extra is None else extra[j]
                 )
             )
+        loc = self.store.location
+        if cursor is not None:
+            loc.write_atomic(
+                json.dumps(cursor, sort_keys=True).encode(),
+                "staging",
+                self.name,
+                "cursors",
+                f"{shard:06d}.json",
+            )
         buf = io.BytesIO()
         pq.write_table(pa.Table.from_pylist(rows, schema=self._schema), buf)
-        self.store.location.write_atomic(
-            buf.getvalue(), "staging", self.name, "shards", f"{shard:06d}.parquet"
+        loc.write_atomic(buf.getvalue(), "staging", self.name, "shards", f"{shard:06d}.parquet")
+
+    def committed_shards(self) -> list[int]:
+        """Shards whose table fragment exists, in order."""
+        names = self.store.location.listdir("staging", self.name, "shards")
+        return sorted(int(n.split(".")[0]) for n in names if n.endswith(".parquet"))
+
+    def resume_cursor(self) -> tuple[int, dict[str, Any] | None]:
+        """For writers that fill shards in order: the next shard to write and the cursor
+        stored with the last committed one (``None`` when nothing is committed)."""
+        done = self.committed_shards()
+        if done != list(range(len(done))):
+            raise StoreError(
+                f"domain {self.name!r}: committed shards {done[:10]} are not a prefix; this "
+                "domain was not written in order and cannot resume that way"
+            )
+        if not done:
+            return 0, None
+        data = self.store.location.read_bytes(
+            "staging", self.name, "cursors", f"{done[-1]:06d}.json"
         )
+        cursor: dict[str, Any] = json.loads(data)
+        return len(done), cursor
 
     def _block(self, name: str, frames: Sequence[Frame]) -> NDArray[Any]:
         s, lay = self.spec, ARRAYS[name]
@@ -238,24 +275,41 @@ class DomainWriter:
         return block
 
     # -- commit ------------------------------------------------------------------------
-    def commit(self, *, report: Mapping[str, Any] | None = None) -> Domain:
-        """Join the shard fragments into the table and record the domain in the manifest."""
-        pending = self.pending_shards()
+    def commit(
+        self, *, report: Mapping[str, Any] | None = None, n_frames: int | None = None
+    ) -> Domain:
+        """Join the shard fragments into the table and record the domain in the manifest.
+
+        ``n_frames`` (≤ the planned count) commits a domain that ended shorter than planned:
+        the arrays are cut to that length.
+        """
+        count = self.spec.n_frames if n_frames is None else n_frames
+        if not 1 <= count <= self.spec.n_frames:
+            raise UsageError(
+                f"domain {self.name!r}: n_frames={count} outside [1, {self.spec.n_frames}]"
+            )
+        n_shards = -(-count // self.spec.shard_frames)
+        pending = [i for i in self.pending_shards() if i < n_shards]
         if pending:
             raise StoreError(
                 f"domain {self.name!r}: cannot commit, shards {pending[:10]} "
-                f"({len(pending)} of {self.spec.n_shards}) are not written yet"
+                f"({len(pending)} of {n_shards}) are not written yet"
             )
+        if count < self.spec.n_frames:
+            group = self._arrays()
+            for name in self.spec.arrays:
+                arr = group[name]
+                arr.resize((count, *arr.shape[1:]))
         loc = self.store.location
         parts = [
             pq.read_table(
                 io.BytesIO(loc.read_bytes("staging", self.name, "shards", f"{i:06d}.parquet"))
             )
-            for i in range(self.spec.n_shards)
+            for i in range(n_shards)
         ]
         table = link_neighbours(pa.concat_tables(parts).cast(self._schema))
         index = table.column("index").to_numpy()
-        if not np.array_equal(index, np.arange(self.spec.n_frames)):
+        if not np.array_equal(index, np.arange(count)):
             raise StoreError(f"domain {self.name!r}: staged rows do not cover 0..n-1 in order")
         buf = io.BytesIO()
         pq.write_table(table, buf)
@@ -267,7 +321,7 @@ class DomainWriter:
             report_path = f"reports/{self.name}.json"
             loc.write_atomic(json.dumps(report, indent=2, sort_keys=True).encode(), report_path)
         entry = {
-            "n_frames": self.spec.n_frames,
+            "n_frames": count,
             "shard_frames": self.spec.shard_frames,
             "table": table_path,
             "table_sha256": sha256_hex(data),
@@ -275,7 +329,7 @@ class DomainWriter:
                 n: {
                     "dtype": ARRAYS[n].dtype.name,
                     "shape": [
-                        self.spec.n_frames,
+                        count,
                         *ARRAYS[n].frame_shape(self.spec.canvas_height, self.spec.canvas_width),
                     ],
                     "codec": self.spec.codecs[n],
@@ -287,7 +341,7 @@ class DomainWriter:
         }
         self.store._update_manifest(self.name, entry)
         loc.remove("staging", self.name)
-        log.info("committed domain %s (%d frames)", self.name, self.spec.n_frames)
+        log.info("committed domain %s (%d frames)", self.name, count)
         return self.store.domain(self.name)
 
 

@@ -1,0 +1,165 @@
+"""The ingest engine behind ``dstdata ingest``: adapter → native domain, resumably.
+
+1. The adapter plans every selected frame (cheap; no decoding).
+2. Frames are decoded in parallel (``workers`` processes), in bounded windows, in order.
+3. Decoded frames fill shards in order; each full shard is written whole, with a cursor
+   saying which planned frame comes next and which frames were skipped so far.
+4. The domain is committed (table, then manifest) once every frame is in.
+
+Rerunning after a crash resumes from the last committed shard and produces the same content
+as an uninterrupted run; rerunning a finished ingest with the same plan does nothing.  Under
+``on_error="skip"`` a frame that fails to decode is left out and listed in the domain's
+report; under ``"raise"`` the error (naming file, frame and field) stops the ingest, and
+every shard already committed stays.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import multiprocessing as mp
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from dstdata.errors import DstDataError, SourceError, StoreExistsError, UsageError
+from dstdata.sources.base import FrameRef, Source
+from dstdata.store import DomainSpec, Store
+from dstdata.types import Frame
+
+__all__ = ["ON_ERROR", "IngestResult", "ingest", "plan_spec"]
+
+log = logging.getLogger(__name__)
+
+ON_ERROR = ("raise", "skip")
+
+
+@dataclass(frozen=True)
+class IngestResult:
+    """``frames`` committed, ``skipped`` report entries, shards ``written`` in this run and
+    ``resumed`` from an earlier one; ``unchanged`` when the domain already held this plan."""
+
+    domain: str
+    frames: int
+    skipped: list[dict[str, str]] = field(default_factory=list)
+    written: int = 0
+    resumed: int = 0
+    unchanged: bool = False
+
+
+def plan_spec(source: Source, refs: Sequence[FrameRef], *, shard_frames: int) -> DomainSpec:
+    """The domain spec for ``refs``: canvas = largest frame, attrs from the adapter plus a
+    hash of the plan (to recognise a rerun of the same ingest)."""
+    digest = hashlib.sha256()
+    for r in refs:
+        digest.update(json.dumps([r.sequence, r.frame_key, r.camera, list(r.files)]).encode())
+    attrs = {**source.domain_attrs(), "source": source.name, "plan_sha256": digest.hexdigest()}
+    return DomainSpec(
+        n_frames=len(refs),
+        canvas_width=max(r.width for r in refs),
+        canvas_height=max(r.height for r in refs),
+        arrays=tuple(source.arrays),
+        shard_frames=shard_frames,
+        attrs=attrs,
+    )
+
+
+def ingest(
+    source: Source,
+    store: Store,
+    domain: str,
+    *,
+    workers: int = 1,
+    limit: int | None = None,
+    on_error: str = "raise",
+    overwrite: bool = False,
+    shard_frames: int = 16,
+    progress: Callable[[int], None] | None = None,
+) -> IngestResult:
+    """Ingest every planned frame of ``source`` into domain ``domain`` of ``store``."""
+    if on_error not in ON_ERROR:
+        raise UsageError(f"on_error={on_error!r}, expected one of {ON_ERROR}")
+    if workers < 1:
+        raise UsageError(f"workers={workers}, expected ≥ 1")
+    refs = source.plan()
+    if limit is not None:
+        refs = refs[:limit]
+    if not refs:
+        raise SourceError(f"{source.root}: no frames found for the {source.name} reader with "
+                          "these options (camera/split)")
+    spec = plan_spec(source, refs, shard_frames=shard_frames)
+    if domain in store.domains and not overwrite:
+        existing = store.domain(domain)
+        if existing.attrs.get("plan_sha256") == spec.attrs["plan_sha256"]:
+            log.info("domain %s already holds this ingest; nothing to do", domain)
+            return IngestResult(domain, len(existing), _skipped(existing.report()), unchanged=True)
+        raise StoreExistsError(f"{store.url}: domain {domain!r} exists with other content; "
+                               "pass --overwrite to replace it")
+    writer = store.domain_writer(domain, spec, overwrite=overwrite)
+    shard, cursor = writer.resume_cursor()
+    start = 0 if cursor is None else int(cursor["next_ref"])
+    skipped: list[dict[str, str]] = [] if cursor is None else list(cursor["skipped"])
+    resumed, written, count = shard, 0, shard * shard_frames
+    if progress is not None and start:
+        progress(start)
+    buffer: list[Frame] = []
+    for i, frame in _decoded(source, refs, start, workers, on_error, skipped, progress):
+        if frame is not None:
+            buffer.append(frame)
+        if len(buffer) == shard_frames:
+            writer.write_shard(shard, buffer, cursor={"next_ref": i + 1, "skipped": skipped})
+            count, shard, written, buffer = count + len(buffer), shard + 1, written + 1, []
+    if buffer:
+        writer.write_shard(shard, buffer, cursor={"next_ref": len(refs), "skipped": skipped},
+                           final=True)
+        count, written = count + len(buffer), written + 1
+    if count == 0:
+        raise SourceError(f"{source.root}: every planned frame failed; see the errors above")
+    report = {"skipped": skipped, "planned": len(refs)} if skipped else None
+    writer.commit(report=report, n_frames=count)
+    return IngestResult(domain, count, skipped, written=written, resumed=resumed)
+
+
+def _skipped(report: dict[str, Any] | None) -> list[dict[str, str]]:
+    return [] if report is None else list(report.get("skipped", []))
+
+
+def _load(args: tuple[Source, FrameRef]) -> Frame | DstDataError:
+    source, ref = args
+    try:
+        return source.load(ref)
+    except DstDataError as e:
+        return e
+    except (OSError, ValueError) as e:  # decoders raise these on damaged files
+        where = ref.files[0] if ref.files else source.root
+        return SourceError(f"{where} (frame {ref.name}): {type(e).__name__}: {e}")
+
+
+def _decoded(
+    source: Source, refs: Sequence[FrameRef], start: int, workers: int, on_error: str,
+    skipped: list[dict[str, str]], progress: Callable[[int], None] | None,
+) -> Iterator[tuple[int, Frame | None]]:
+    """``(ref index, frame or None if skipped)`` for refs from ``start``, in order."""
+    window = max(1, workers) * 4
+    pool = mp.get_context("spawn").Pool(workers) if workers > 1 else None
+    try:
+        for lo in range(start, len(refs), window):
+            batch = [(source, r) for r in refs[lo : lo + window]]
+            results = pool.map(_load, batch) if pool is not None else [_load(b) for b in batch]
+            for j, res in enumerate(results):
+                i = lo + j
+                if progress is not None:
+                    progress(1)
+                if isinstance(res, DstDataError):
+                    if on_error == "raise":
+                        raise res
+                    log.warning("skipping %s: %s", refs[i].name, res)
+                    skipped.append({"frame": f"{source.name}/{refs[i].name}",
+                                    "error": type(res).__name__, "message": str(res)})
+                    yield i, None
+                else:
+                    yield i, res
+    finally:
+        if pool is not None:
+            pool.terminate()
