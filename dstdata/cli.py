@@ -149,6 +149,10 @@ def _add_ingest(sub: argparse._SubParsersAction) -> None:
     split = p.add_mutually_exclusive_group()
     split.add_argument("--split", help="a named split of the dataset")
     split.add_argument("--split-file", help="a split file in the dataset's own syntax")
+    p.add_argument(
+        "--depth",
+        help="which ground truth when the dataset has several (kitti: velodyne | annotated)",
+    )
     p.add_argument("--workers", type=int, default=1, help="decoding processes (default 1)")
     p.add_argument("--limit", type=int, help="ingest only the first N planned frames")
     p.add_argument(

@@ -16,11 +16,13 @@ __all__ = ["FrameRef", "Source", "SourceOptions"]
 class SourceOptions:
     """What the user asked for: ``camera`` (the dataset's own name; None = the adapter's
     default), ``split`` (a named split) or ``split_file`` (a file in the dataset's split
-    syntax)."""
+    syntax), ``depth`` (which ground truth when a dataset has several, e.g. KITTI
+    ``velodyne`` or ``annotated``; None = the adapter's default)."""
 
     camera: str | None = None
     split: str | None = None
     split_file: Path | None = None
+    depth: str | None = None
 
 
 @dataclass(frozen=True)
