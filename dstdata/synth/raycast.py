@@ -60,25 +60,69 @@ class Scene:
 
 @dataclass(frozen=True, eq=False)
 class Hits:
-    """Per-ray results, all (N,) or (N, k).
+    """Per-ray results, all (N,) or (N, 3).
 
     ``distance`` float64 metres along the unit direction (``inf`` = miss); ``kind`` int8
     (``KIND_*``); ``index`` int32 primitive index within its kind (-1 for ground/miss);
-    ``point`` (N, 3) world hit points (NaN on a miss); ``normal`` (N, 3) unit normals facing the
-    ray (0 on a miss); ``uv`` (N, 2) surface coordinates in metres — ground: world ``x, y``;
-    box faces: the two in-face axes measured from the box's low corner (x-faces ``y, z``,
-    y-faces ``x, z``, z-faces ``x, y``); cylinder side: arc length and height above ``z0``.
     ``face`` int8: the axis (0, 1, 2) of the box face hit, 2 for ground and caps, 3 for a
-    cylinder side, -1 on a miss.
+    cylinder side, -1 on a miss; ``point`` (N, 3) world hit points (NaN on a miss);
+    ``direction`` (N, 3) unit ray directions; ``scene`` the primitives hit.
+    Normals and surface coordinates are computed on demand for a subset of rays
+    (:meth:`normal`, :meth:`uv`, :meth:`cos_incidence`).
     """
 
     distance: F64
     kind: NDArray[np.int8]
     index: NDArray[np.int32]
-    point: F64
-    normal: F64
-    uv: F64
     face: NDArray[np.int8]
+    point: F64
+    direction: F64
+    scene: Scene
+
+    def normal(self, sel: NDArray[np.integer]) -> F64:
+        """Unit world normals (len(sel), 3) facing the rays ``sel`` (0 on a miss)."""
+        kind, face = self.kind[sel], self.face[sel]
+        d = self.direction[sel]
+        out = np.zeros((len(sel), 3))
+        for a in range(3):
+            on = (kind == KIND_BOX) & (face == a)
+            out[:, a] = np.where(on, -np.sign(d[:, a]), 0.0)
+        out[:, 2] = np.where((kind == KIND_GROUND) | ((kind == KIND_CYLINDER) & (face == 2)),
+                             1.0, out[:, 2])
+        side = np.flatnonzero((kind == KIND_CYLINDER) & (face == 3))
+        if side.size:
+            cyl = self.scene.cylinders[self.index[sel][side]]
+            p = self.point[sel[side]]
+            out[side, 0] = (p[:, 0] - cyl[:, 0]) / cyl[:, 2]
+            out[side, 1] = (p[:, 1] - cyl[:, 1]) / cyl[:, 2]
+        return out
+
+    def cos_incidence(self, sel: NDArray[np.integer]) -> F64:
+        """``|direction · normal|`` (len(sel),) of rays ``sel``."""
+        return np.abs(np.einsum("ij,ij->i", self.direction[sel], self.normal(sel)))
+
+    def uv(self, sel: NDArray[np.integer]) -> tuple[F64, F64]:
+        """Surface coordinates ``(s, t)`` in metres of rays ``sel`` — ground: world ``x, y``;
+        box faces: the two in-face axes measured from the box's low corner (x-faces ``y, z``,
+        y-faces ``x, z``, z-faces ``x, y``); cylinder side: arc length and height above
+        ``z0``; cylinder cap: ``x, y`` from the axis."""
+        kind, face, index = self.kind[sel], self.face[sel], self.index[sel]
+        p = self.point[sel]
+        s, t = p[:, 0].copy(), p[:, 1].copy()
+        b = np.flatnonzero(kind == KIND_BOX)
+        if b.size:
+            local = p[b] - self.scene.box_lo[index[b]]
+            ax = face[b]
+            s[b] = np.where(ax == 0, local[:, 1], local[:, 0])
+            t[b] = np.where(ax == 2, local[:, 1], local[:, 2])
+        c = np.flatnonzero(kind == KIND_CYLINDER)
+        if c.size:
+            cyl = self.scene.cylinders[index[c]]
+            rx, ry = p[c, 0] - cyl[:, 0], p[c, 1] - cyl[:, 1]
+            side = face[c] == 3
+            s[c] = np.where(side, np.arctan2(ry, rx) * cyl[:, 2], rx)
+            t[c] = np.where(side, p[c, 2] - cyl[:, 3], ry)
+        return s, t
 
 
 class _AngularCuller:
@@ -289,7 +333,7 @@ def cast(
         idx = rays_for(lo, hi)
         if idx is not None and idx.size:
             run(i, idx, KIND_CYLINDER, cyl, lo, hi)
-    return _finish(oc, dc, acc, scene, max_distance)
+    return _finish(oc, dc, acc, scene, max_distance, d)
 
 
 def _cyl_bounds(cyl: F64) -> tuple[F64, F64]:
@@ -406,7 +450,7 @@ def cast_pinhole(
     flat.index, flat.face = acc.index.ravel(), acc.face.ravel()
     dflat = (d[0].ravel(), d[1].ravel(), d[2].ravel())
     hits = _finish(oc, dflat, flat, scene, max_distance)
-    return hits, np.stack(dflat, axis=1), inv_norm.ravel()
+    return hits, hits.direction, inv_norm.ravel()
 
 
 def _finish(
@@ -415,6 +459,7 @@ def _finish(
     acc: _Accum,
     scene: Scene,
     max_distance: float,
+    direction: F64 | None = None,
 ) -> Hits:
     best, kind, index, face = acc.best, acc.kind, acc.index, acc.face
     far = best > max_distance
@@ -424,39 +469,12 @@ def _finish(
         index[far] = -1
         face[far] = -1
     n = best.shape[0]
-    hit = kind != KIND_MISS
+    miss = kind == KIND_MISS
     point = np.empty((n, 3))
-    tt = np.where(hit, best, 0.0)
+    tt = np.where(miss, 0.0, best)
     for a in range(3):
-        point[:, a] = np.where(hit, o[a] + d[a] * tt, np.nan)
-    normal = np.zeros((n, 3))
-    uv = np.zeros((n, 2))
-
-    g = np.flatnonzero(kind == KIND_GROUND)
-    normal[g, 2] = 1.0
-    uv[g] = point[g, :2]
-
-    b = np.flatnonzero(kind == KIND_BOX)
-    if b.size:
-        ax = face[b]
-        ib = index[b]
-        lx = point[b, 0] - scene.box_lo[ib, 0]
-        ly = point[b, 1] - scene.box_lo[ib, 1]
-        lz = point[b, 2] - scene.box_lo[ib, 2]
-        for a in range(3):
-            normal[b, a] = np.where(ax == a, -np.sign(d[a][b]), 0.0)
-        uv[b, 0] = np.where(ax == 0, ly, lx)
-        uv[b, 1] = np.where(ax == 2, ly, lz)
-
-    c = np.flatnonzero(kind == KIND_CYLINDER)
-    if c.size:
-        cyl = scene.cylinders[index[c]]
-        rx, ry = point[c, 0] - cyl[:, 0], point[c, 1] - cyl[:, 1]
-        side = face[c] == 3
-        rr = np.where(side, cyl[:, 2], 1.0)
-        normal[c, 0] = np.where(side, rx / rr, 0.0)
-        normal[c, 1] = np.where(side, ry / rr, 0.0)
-        normal[c, 2] = np.where(side, 0.0, 1.0)
-        uv[c, 0] = np.where(side, np.arctan2(ry, rx) * cyl[:, 2], rx)
-        uv[c, 1] = np.where(side, point[c, 2] - cyl[:, 3], ry)
-    return Hits(best, kind, index, point, normal, uv, face)
+        point[:, a] = o[a] + d[a] * tt
+    point[miss] = np.nan
+    if direction is None:
+        direction = np.stack(d, axis=1)
+    return Hits(best, kind, index, face, point, direction, scene)

@@ -61,15 +61,10 @@ class Material(IntEnum):
 _REMAP_COLS = 1024
 
 
-def _remap(atlas: F32, x: F32, y: F32) -> F32:
-    """Bilinear lookups of ``atlas`` at ``(x, y)`` (N,) texel coordinates (cv2.remap needs
-    2-D maps under 32767 per side, so the points are laid out in rows of 1024)."""
-    n = x.shape[0]
-    rows = -(-n // _REMAP_COLS)
-    mx = np.zeros(rows * _REMAP_COLS, dtype=np.float32)
-    my = np.zeros(rows * _REMAP_COLS, dtype=np.float32)
-    mx[:n] = x
-    my[:n] = y
+def _remap(atlas: F32, mx: F32, my: F32, n: int) -> F32:
+    """Bilinear lookups of ``atlas`` at texel coordinates ``(mx, my)``, flat arrays padded to a
+    multiple of 1024 (cv2.remap needs 2-D maps under 32767 per side); the first ``n``."""
+    rows = mx.shape[0] // _REMAP_COLS
     out = cv2.remap(atlas, mx.reshape(rows, _REMAP_COLS), my.reshape(rows, _REMAP_COLS),
                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     flat: F32 = np.asarray(out, dtype=np.float32).reshape(rows * _REMAP_COLS, -1)[:n]
@@ -119,25 +114,33 @@ class MipTile:
         return cls(np.ascontiguousarray(atlas), np.array(x0, dtype=np.float32),
                    scale.astype(np.float32), (float(period_m[0]), float(period_m[1])), size)
 
-    def sample(self, s: F64, t: F64, footprint_m: F64) -> F32:
+    def sample(self, s: F32, t: F32, log2_fp: F32) -> F32:
         """Trilinear sample at surface coordinates ``s, t`` (N,) metres for pixels whose
-        footprint on the surface is ``footprint_m`` (N,) metres; (N,) or (N, C) float32."""
-        n0 = float(self.size)
-        texel = math.sqrt(self.period_m[0] * self.period_m[1]) / n0
-        top = float(len(self.x0) - 1)
-        lod = np.clip(np.log2(np.maximum(footprint_m, 1e-9) * (1.0 / texel)), 0.0, top)
-        lod = lod.astype(np.float32)
+        footprint on the surface is ``2**log2_fp`` (N,) metres; (N,) or (N, C) float32."""
+        n = s.shape[0]
+        n0 = np.float32(self.size)
+        texel = math.sqrt(self.period_m[0] * self.period_m[1]) / self.size
+        top = len(self.x0) - 1
+        lod = np.clip(log2_fp - np.float32(math.log2(texel)), np.float32(0), np.float32(top))
         l0 = lod.astype(np.int32)
         w = lod - l0
-        l1 = np.minimum(l0 + 1, int(top))
-        us = s * (n0 / self.period_m[0])
-        u: F32 = (us - n0 * np.floor(us * (1.0 / n0))).astype(np.float32)
-        vs = t * (n0 / self.period_m[1])
-        v: F32 = (vs - n0 * np.floor(vs * (1.0 / n0))).astype(np.float32)
-        half = np.float32(0.5)
-        sa, sb = self.scale[l0], self.scale[l1]
-        a = _remap(self.atlas, u * sa - half + self.x0[l0], v * sa + half)
-        b = _remap(self.atlas, u * sb - half + self.x0[l1], v * sb + half)
+        l1 = np.minimum(l0 + 1, top)
+        us = s * np.float32(self.size / self.period_m[0])
+        u = us - n0 * np.floor(us * (np.float32(1) / n0))
+        vs = t * np.float32(self.size / self.period_m[1])
+        v = vs - n0 * np.floor(vs * (np.float32(1) / n0))
+        pad = -(-max(n, 1) // _REMAP_COLS) * _REMAP_COLS
+        mx = np.zeros(pad, dtype=np.float32)
+        my = np.zeros(pad, dtype=np.float32)
+        res = []
+        for lv in (l0, l1):
+            sc = self.scale[lv]
+            np.multiply(u, sc, out=mx[:n])
+            mx[:n] += self.x0[lv] - np.float32(0.5)
+            np.multiply(v, sc, out=my[:n])
+            my[:n] += np.float32(0.5)
+            res.append(_remap(self.atlas, mx, my, n))
+        a, b = res
         if a.ndim == 2:
             w = w[:, None]
         out: F32 = a + (b - a) * w
@@ -239,53 +242,63 @@ def lambert(normal: F64) -> F32:
 def shade(
     bank: TextureBank,
     material: int,
-    s: F64,
-    t: F64,
-    footprint_m: F64,
+    s: F32,
+    t: F32,
+    log2_fp: F32,
     tint: F32,
+    light: F32,
     paint: F32 | None = None,
 ) -> F32:
-    """Unlit colour of hits on one ``material``: ``(N, 3)`` float32 RGB in ``[0, 1]``.
+    """Lit colour of hits on one ``material``: ``(N, 3)`` float32 RGB in ``[0, 1]``.
 
-    ``s, t`` (N,) surface coordinates (metres); ``footprint_m`` (N,) pixel footprint on the
-    surface (metres); ``tint`` (N, 3) or (1, 3) float32 base colour; ``paint`` (N,) lane-marking
-    coverage in ``[0, 1]`` (asphalt only).
+    ``s, t`` (N,) float32 surface coordinates (metres); ``log2_fp`` (N,) log2 of the pixel
+    footprint on the surface (metres); ``tint`` (N, 3) or (1, 3) base colour; ``light`` (N,)
+    lighting factor (:func:`lambert`); ``paint`` (N,) lane-marking coverage in ``[0, 1]``
+    (asphalt only).
     """
     tiles = bank.tiles
-    fp = footprint_m
-    base = tint
+    lf = log2_fp
     m = Material(int(material))
+    one = np.float32(1.0)
     if m is Material.ASPHALT:
-        g = tiles["asphalt"].sample(s, t, fp)
-        c = tiles["coarse"].sample(s, t, fp)
-        lum = (1.0 + 0.16 * g + 0.06 * c)[:, None]
-        col = base * lum
+        g = tiles["asphalt"].sample(s, t, lf)
+        c = tiles["coarse"].sample(s, t, lf)
+        lum = one + np.float32(0.16) * g + np.float32(0.06) * c
+        col = tint * (lum * light)[:, None]
         if paint is not None:
             p = paint[:, None]
-            col = col * (1 - p) + np.float32(0.86) * (1.0 + 0.04 * g[:, None]) * p
-    elif m is Material.SIDEWALK:
-        col = base * (1.0 + 0.07 * tiles["paving"].sample(s, t, fp))[:, None]
-    elif m in (Material.BRICK, Material.PLASTER, Material.PANEL):
-        wg = tiles[m.name.lower()].sample(s, t, fp)
-        wall, gl = wg[:, :1], wg[:, 1:]
-        refl: F32 = 0.16 + 0.07 * tiles["coarse"].sample(s * 3.0, t * 3.0, fp * 3.0)[:, None]
-        glass_col = np.array([0.55, 0.7, 0.95], dtype=np.float32) * refl
-        col = base * wall * (1 - gl) + glass_col * gl
+            white = (np.float32(0.86) * light * (one + np.float32(0.04) * g))[:, None]
+            col = col + (white - col) * p
+        return col
+    if m in (Material.BRICK, Material.PLASTER, Material.PANEL):
+        wg = tiles[m.name.lower()].sample(s, t, lf)
+        wall, gl = wg[:, 0], wg[:, 1]
+        three = np.float32(3.0)
+        refl = np.float32(0.16) + np.float32(0.07) * tiles["coarse"].sample(
+            s * three, t * three, lf + np.float32(math.log2(3.0)))
+        glass = np.array([0.55, 0.7, 0.95], dtype=np.float32)
+        col = tint * (wall * (one - gl) * light)[:, None] + glass * (refl * gl * light)[:, None]
+        return col
+    if m is Material.SIDEWALK:
+        lum = one + np.float32(0.07) * tiles["paving"].sample(s, t, lf)
     elif m is Material.ROOF:
-        col = base * (0.8 + 0.12 * tiles["fine"].sample(s, t, fp))[:, None]
+        lum = np.float32(0.8) + np.float32(0.12) * tiles["fine"].sample(s, t, lf)
     elif m is Material.CAR_PAINT:
-        f = tiles["fine"].sample(s, t, fp)
-        f2 = tiles["coarse"].sample(s * 8, t * 8, fp * 8)
-        col = base * (1.0 + 0.07 * f + 0.05 * f2)[:, None]
+        e = np.float32(8.0)
+        lum = (one + np.float32(0.07) * tiles["fine"].sample(s, t, lf)
+               + np.float32(0.05) * tiles["coarse"].sample(s * e, t * e, lf + np.float32(3.0)))
     elif m is Material.GLASS:
-        col = base * (1.0 + 0.35 * tiles["coarse"].sample(s * 6, t * 6, fp * 6))[:, None]
+        e = np.float32(6.0)
+        lum = one + np.float32(0.35) * tiles["coarse"].sample(s * e, t * e,
+                                                              lf + np.float32(math.log2(6.0)))
     elif m is Material.TYRE:
-        col = base * (1.0 + 0.3 * tiles["fine"].sample(s, t, fp))[:, None]
+        lum = one + np.float32(0.3) * tiles["fine"].sample(s, t, lf)
     elif m is Material.CARGO:
-        col = base * (1.0 + 0.1 * tiles["ribs"].sample(s, t, fp))[:, None]
+        lum = one + np.float32(0.1) * tiles["ribs"].sample(s, t, lf)
     else:  # METAL
-        col = base * (1.0 + 0.12 * tiles["fine"].sample(s * 2, t, fp * 2))[:, None]
-    out: F32 = np.broadcast_to(col, (len(s), 3)).astype(np.float32)
+        lum = one + np.float32(0.12) * tiles["fine"].sample(s * np.float32(2.0), t,
+                                                            lf + np.float32(1.0))
+    out: F32 = tint * (lum * light)[:, None]
     return out
 
 
@@ -303,7 +316,8 @@ def sky_colour(bank: TextureBank, dirs: F64, pixel_angle: float) -> F32:
     s = az * scale
     t = np.tan(np.clip(el, 0.02, 1.4)) * scale
     fp = np.full(len(dirs), pixel_angle * scale)
-    c = bank.tiles["clouds"].sample(s, t, fp)
+    c = bank.tiles["clouds"].sample(s.astype(np.float32), t.astype(np.float32),
+                                    np.log2(fp).astype(np.float32))
     cover = np.clip((c - 0.3) * 0.6, 0.0, 0.75).astype(np.float32)[:, None]
     return col * (1 - cover) + np.float32(0.96) * cover
 

@@ -26,6 +26,8 @@ from dstdata.errors import InvalidValueError
 from dstdata.synth import raycast as rc
 from dstdata.synth.recording import CameraSpec, LidarSpec
 from dstdata.synth.textures import (
+    AMBIENT,
+    SUN,
     Material,
     TextureBank,
     lambert,
@@ -297,29 +299,45 @@ class World:
         """Lane-marking coverage in ``[0, 1]`` at road points ``(x, y)`` (N,), box-filtered
         over the pixel ``footprint_m`` (N,) so thin lines do not alias."""
         paint = np.zeros(x.shape, dtype=np.float32)
-        if self.road is None:
+        if self.road is None or not self.road.lines:
             return paint
         fp = np.maximum(footprint_m, 1e-4)
-        for ln in self.road.lines:
-            dy = np.abs(y - ln.y)
-            near = np.flatnonzero(dy < 0.5 * ln.width + fp)
+        lines = sorted(self.road.lines, key=lambda ln: ln.y)
+        ys = np.array([ln.y for ln in lines])
+        reach = max(0.5 * ln.width for ln in lines) + fp
+        # Candidates: points within reach of their nearest line (one pass over all points).
+        j = np.clip(np.searchsorted(ys, y), 1, len(ys) - 1) if len(ys) > 1 else None
+        if j is None:
+            near_any = np.abs(y - ys[0]) < reach
+        else:
+            near_any = np.minimum(np.abs(y - ys[j - 1]), np.abs(y - ys[j])) < reach
+        cand = np.flatnonzero(near_any)
+        if cand.size == 0:
+            return paint
+        xc, yc, fc = x[cand], y[cand], fp[cand]
+        pc = np.zeros(cand.size, dtype=np.float32)
+        for ln in lines:
+            dy = np.abs(yc - ln.y)
+            near = np.flatnonzero(dy < 0.5 * ln.width + fc)
             if near.size == 0:
                 continue
-            f = fp[near]
+            f = fc[near]
             across = np.clip((0.5 * ln.width - dy[near]) / f + 0.5, 0.0, 1.0)
             if ln.period > 0:
-                ph = np.mod(x[near], ln.period)
+                ph = np.mod(xc[near], ln.period)
                 along = np.clip(np.minimum(ph, ln.dash - ph) / f + 0.5, 0.0, 1.0)
                 across = across * np.where(ph < ln.dash, along, 0.0)
-            paint[near] = np.maximum(paint[near], across.astype(np.float32))
+            pc[near] = np.maximum(pc[near], across.astype(np.float32))
+        paint[cand] = pc
         return paint
 
-    def _colour(self, hits: RayHits, dirs: F64, pixel_angle: float) -> NDArray[np.float32]:
-        """RGB (N, 3) float32 of camera rays ``dirs`` (N, 3) with their ``hits``."""
+    def _colour(self, hits: RayHits, pixel_angle: float) -> NDArray[np.float32]:
+        """RGB (N, 3) float32 of camera rays with their ``hits``."""
         raw = hits.raw
         n = raw.distance.shape[0]
-        kind, index = raw.kind, raw.index
-        # One material code per ray; the sky gets code -1.
+        kind, index, face = raw.kind, raw.index, raw.face
+        # One code per ray: kind · 16 + material (rays of one code share kind and material);
+        # the sky gets code -1.
         code = np.full(n, -1, dtype=np.int16)
         if self.road is not None:
             g = kind == rc.KIND_GROUND
@@ -327,35 +345,56 @@ class World:
         b = np.flatnonzero(kind == rc.KIND_BOX)
         if b.size:
             ib = index[b]
-            code[b] = np.where(raw.face[b] == 2, self._roof[ib], self._mat[ib])
-        code[kind == rc.KIND_CYLINDER] = Material.METAL
-        nrm = raw.normal
-        cos_inc = np.abs(dirs[:, 0] * nrm[:, 0] + dirs[:, 1] * nrm[:, 1] + dirs[:, 2] * nrm[:, 2])
-        with np.errstate(invalid="ignore"):
-            fp = raw.distance * pixel_angle / np.sqrt(np.maximum(cos_inc, 0.02))
+            code[b] = 16 * rc.KIND_BOX + np.where(face[b] == 2, self._roof[ib], self._mat[ib])
+        code[kind == rc.KIND_CYLINDER] = 16 * rc.KIND_CYLINDER + Material.METAL
         rgb = np.empty((n, 3), dtype=np.float32)
-        counts = np.bincount(code + 1, minlength=len(Material) + 1)
+        counts = np.bincount(code + 1, minlength=1)
+        log2_pa = math.log2(pixel_angle)
+        pole_colours = np.array([p.colour for p in self.poles], dtype=np.float32).reshape(-1, 3)
         for c in np.flatnonzero(counts):
-            mat = int(c) - 1
-            idx = np.flatnonzero(code == mat)
-            if mat < 0:
-                rgb[idx] = sky_colour(self.textures, dirs[idx], pixel_angle)
+            idx = np.flatnonzero(code == int(c) - 1)
+            mat = (int(c) - 1) % 16
+            if c == 0:
+                rgb[idx] = sky_colour(self.textures, raw.direction[idx], pixel_angle)
                 continue
             k = kind[idx[0]]
+            if k == rc.KIND_CYLINDER:
+                nrm = raw.normal(idx)
+                cos_inc = np.abs(np.einsum("ij,ij->i", raw.direction[idx], nrm))
+                light = lambert(nrm)
+                s_, t_ = raw.uv(idx)
+            else:  # axis-aligned faces: normal = −sign(d_a)·e_a for face axis a
+                ax = face[idx].astype(np.int64)
+                d_a = raw.direction.ravel()[idx * 3 + ax]
+                cos_inc = np.abs(d_a)
+                n_sun = np.where(d_a < 0, SUN[ax], -SUN[ax])
+                light = (AMBIENT + (1.0 - AMBIENT) * np.maximum(n_sun, 0.0)).astype(np.float32)
+                pf = raw.point.ravel()
+                if k == rc.KIND_GROUND:
+                    s_, t_ = pf[idx * 3], pf[idx * 3 + 1]
+                else:
+                    lo = raw.scene.box_lo.ravel()
+                    ib3 = index[idx].astype(np.int64) * 3
+                    sa = np.where(ax == 0, 1, 0)
+                    ta = np.where(ax == 2, 1, 2)
+                    s_ = pf[idx * 3 + sa] - lo[ib3 + sa]
+                    t_ = pf[idx * 3 + ta] - lo[ib3 + ta]
+            # log2 of the footprint: distance · pixel angle / sqrt(cos incidence).
+            lf = (np.log2(raw.distance[idx]) + log2_pa
+                  - 0.5 * np.log2(np.maximum(cos_inc, 0.02))).astype(np.float32)
             paint = None
             if k == rc.KIND_GROUND and self.road is not None:
                 road = mat == Material.ASPHALT
                 tint = np.array([self.road.asphalt if road else self.road.sidewalk],
                                 dtype=np.float32)
                 if road:
-                    p = raw.point[idx]
-                    paint = self.lane_paint(p[:, 0], p[:, 1], fp[idx])
+                    paint = self.lane_paint(s_, t_, np.exp2(lf.astype(np.float64)))
             elif k == rc.KIND_BOX:
                 tint = self._col[index[idx]]
             else:
-                tint = np.array([p.colour for p in self.poles], dtype=np.float32)[index[idx]]
-            col = shade(self.textures, mat, raw.uv[idx, 0], raw.uv[idx, 1], fp[idx], tint, paint)
-            rgb[idx] = col * lambert(nrm[idx])[:, None]
+                tint = pole_colours[index[idx]]
+            rgb[idx] = shade(self.textures, mat, s_.astype(np.float32), t_.astype(np.float32),
+                             lf, tint, light, paint)
         return rgb
 
     # ------------------------------------------------------------------ sensors
@@ -370,13 +409,13 @@ class World:
         """
         k = camera.intrinsics
         w, h = k.width, k.height
-        raw, dirs, inv_norm = rc.cast_pinhole(
+        raw, _, inv_norm = rc.cast_pinhole(
             world_T_camera.translation, world_T_camera.rotation,
             (k.fx, k.fy, k.cx, k.cy, w, h), self._scene(t_s))
         hits = self._label(raw)
         z = np.where(np.isfinite(hits.distance), hits.distance * inv_norm, 0.0)
         depth = z.astype(np.float32).reshape(h, w)
-        rgb = self._colour(hits, dirs, 1.0 / math.sqrt(k.fx * k.fy))
+        rgb = self._colour(hits, 1.0 / math.sqrt(k.fx * k.fy))
         image = to_uint8(rgb).reshape(h, w, 3)
         return image, depth, hits.semantic.reshape(h, w), hits.instance.reshape(h, w)
 
