@@ -373,3 +373,76 @@ def test_native_size_twenty_frames_timing(tmp_path: Path, record_property) -> No
     print(f"KITTI: 20 native frames written in {seconds:.1f} s")
     assert len(list((tmp_path / "val" / TRAIN / "proj_depth" / "groundtruth").rglob("*.png"))) == 20
     assert len(files) > 100
+
+
+# ------------------------------------------------------------- end to end, procedural world
+
+
+def test_world_end_to_end_read_back_with_pykitti(tmp_path: Path) -> None:
+    """World → record_drive → write → pykitti; every camera pose is rebuilt from the written
+    oxts + calibration alone (plus the first pose, which KITTI does not store), each LiDAR point
+    projected with ``P_rect_02 · R_rect_00 · [R|T]`` is cast back into the world along its
+    pixel ray and must hit at the point's camera z (±1 mm) unless something nearer occludes
+    it, and the annotated depth equals the world's depth at its pixels."""
+    from dstdata.synth.drive import record_drive
+    from dstdata.synth.world import World
+
+    world = World.generate(5)
+    preset = kitti.rig(size=(310, 94))
+    rec = record_drive(
+        world, name="e2e", seed=5, cameras=preset.cameras,
+        lidar=dataclasses.replace(preset.lidar, azimuth_step_deg=0.72), n_frames=3,
+        fps=preset.fps, speed_mps=preset.speed_mps, camera_height_m=preset.camera_height_m,
+        start_timestamp_us=START_US, start_x_m=60.0,
+    )
+    kitti.write([rec], tmp_path)
+    data = pykitti.raw(str(tmp_path), DATE, "0001")
+    cal = data.calib
+    p2 = cal.P_rect_20
+    k = p2[:, :3]
+    t2 = np.linalg.solve(k, p2[:, 3])  # the full rectified offset of cam 2 (not pykitti's x)
+    cam2_T_velo = np.eye(4)
+    cam2_T_velo[:3, 3] = t2
+    cam2_T_velo = cam2_T_velo @ cal.R_rect_00 @ cal.T_cam0_velo_unrect
+    cam2_T_imu = cam2_T_velo @ cal.T_velo_imu
+    origin = rec.frames[0].world_T_vehicle_camera_time.translation
+    w, h = preset.cameras[0].intrinsics.size
+    n_in = n_match = 0
+    for i in range(len(rec.frames)):
+        t_s = i / preset.fps
+        w_T_imu = data.oxts[i].T_w_imu.copy()
+        w_T_imu[:3, 3] += origin
+        w_T_c2 = w_T_imu @ np.linalg.inv(cam2_T_imu)
+        assert np.allclose(w_T_c2, rec.frames[i].cameras["image_02"].world_T_camera.matrix,
+                           atol=1e-5)
+        velo = data.get_velo(i)
+        # the scan lies on the world's surfaces
+        w_T_velo = w_T_imu @ np.linalg.inv(cal.T_velo_imu)
+        pts_w = velo[:, :3].astype(float) @ w_T_velo[:3, :3].T + w_T_velo[:3, 3]
+        seg = pts_w - w_T_velo[:3, 3]
+        hits = world.raycast(w_T_velo[:3, 3], seg, t_s)
+        np.testing.assert_allclose(hits.distance, np.linalg.norm(seg, axis=1), atol=1e-3)
+        # project with the written calibration, cast the pixel ray back
+        q = _project_monodepth2(tmp_path / DATE, velo.astype(float), 2)
+        z = q[:, 2]
+        zs = np.where(z > 0, z, 1.0)
+        u, v = q[:, 0] / zs, q[:, 1] / zs
+        inside = (z > 0.5) & (u > -0.5) & (u < w - 0.5) & (v > -0.5) & (v < h - 0.5)
+        ray_c = np.stack([(u - k[0, 2]) / k[0, 0], (v - k[1, 2]) / k[1, 1], np.ones_like(u)], 1)
+        ray_w = ray_c[inside] @ w_T_c2[:3, :3].T
+        hit = world.raycast(w_T_c2[:3, 3], ray_w, t_s)
+        z_hit = hit.distance / np.linalg.norm(ray_w, axis=1)
+        assert np.all(z_hit <= z[inside] + 1e-3)  # never behind the point
+        n_in += int(inside.sum())
+        n_match += int((np.abs(z_hit - z[inside]) <= 1e-3).sum())
+        # annotated depth = the world's z at the pixel centre
+        gt = cv2.imread(str(tmp_path / "val" / f"{DATE}_drive_0001_sync" / "proj_depth" /
+                            "groundtruth" / "image_02" / f"{i:010d}.png"), cv2.IMREAD_UNCHANGED)
+        vv, uu = np.nonzero(gt)
+        assert len(vv) > 0.05 * gt.size
+        pix = np.stack([(uu - k[0, 2]) / k[0, 0], (vv - k[1, 2]) / k[1, 1],
+                        np.ones(len(uu))], 1) @ w_T_c2[:3, :3].T
+        exact = world.raycast(w_T_c2[:3, 3], pix, t_s).distance / np.linalg.norm(pix, axis=1)
+        assert np.abs(gt[vv, uu] / 256.0 - exact).max() <= 1 / 512 + 1e-4
+    assert n_in > 1000
+    assert n_match > 0.97 * n_in  # occlusion by LiDAR–camera parallax is rare

@@ -242,3 +242,42 @@ def test_native_size_twenty_frames_timing(tmp_path: Path, record_property) -> No
     record_property("vkitti2_write_20_native_frames_s", round(seconds, 2))
     print(f"vKITTI2: 20 native frames written in {seconds:.1f} s")
     assert len(files) == 20 * 2 * 4 + 5
+
+
+def test_world_end_to_end_depth_and_poses_hit_the_world(tmp_path: Path) -> None:
+    """World → record_drive → write → read back: every depth pixel, lifted with the written
+    intrinsics and extrinsics (map4d's conventions), lies on the world's surface along that
+    pixel's ray (±0.5 cm, the centimetre quantisation); sky pixels are 65535 and see nothing."""
+    from dstdata.synth.drive import record_drive
+    from dstdata.synth.world import World
+
+    world = World.generate(11)
+    preset = vkitti2.rig(size=(310, 94))
+    lidar = dataclasses.replace(preset.lidar, azimuth_step_deg=30.0)
+    rec = record_drive(
+        world, name="e2e", seed=11, cameras=preset.cameras, lidar=lidar, n_frames=2,
+        fps=preset.fps, speed_mps=preset.speed_mps, camera_height_m=preset.camera_height_m,
+        start_timestamp_us=START_US, start_x_m=80.0,
+    )
+    vkitti2.write([rec], tmp_path)
+    _, intr = _rows(tmp_path / SCENE / "intrinsic.txt")
+    _, extr = _rows(tmp_path / SCENE / "extrinsic.txt")
+    for row, (i_row, e_row) in enumerate(zip(intr, extr, strict=True)):
+        frame, cam = int(i_row[0]), int(i_row[1])
+        assert row == frame * 2 + cam
+        fx, fy, cx, cy = (float(v) for v in i_row[2:])
+        c2w = MAP4D_TO_Z_UP @ np.linalg.inv(np.array([float(v) for v in e_row[2:]]).reshape(4, 4))
+        raw = cv2.imread(str(tmp_path / SCENE / "frames" / "depth" / f"Camera_{cam}" /
+                             f"depth_{frame:05d}.png"), cv2.IMREAD_ANYCOLOR | cv2.IMREAD_ANYDEPTH)
+        h, w = raw.shape
+        v, u = np.mgrid[0:h, 0:w]
+        ray = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u, float)], -1).reshape(-1, 3)
+        ray_w = ray @ c2w[:3, :3].T
+        hits = world.raycast(c2w[:3, 3], ray_w, frame / preset.fps)
+        z_world = hits.distance / np.linalg.norm(ray_w, axis=1)
+        d = raw.ravel()
+        near = d < 65535
+        assert near.mean() > 0.3
+        assert np.abs(d[near] / 100.0 - z_world[near]).max() <= 0.005 + 1e-6
+        assert np.all((~np.isfinite(z_world) | (z_world >= 655.345))[~near])
+        assert (~np.isfinite(z_world)).any()  # the drive sees some sky

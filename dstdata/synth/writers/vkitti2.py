@@ -21,7 +21,8 @@ Scene20`` — the real scene names, in order — then ``Scene21, Scene22, …``;
 * **instancegt**: 8-bit palette PNG, pixel = ``trackID + 1`` (0 = no vehicle), trackIDs
   ``0, 1, …`` numbering the Recording's vehicle instance ids of the scene in increasing order
   (a scene may hold at most 255 vehicles); ``info.txt`` lists each trackID's label
-  (Car/Truck/Van from the majority class of its pixels).  ``bbox.txt`` has one row per visible
+  (Car/Truck/Van from the majority class of its pixels), model ``Synthetic<instance id>``
+  (the Recording's id, so a reader can map back) and colour ``Unknown``.  ``bbox.txt`` has one row per visible
   (frame, camera, track) with the inclusive pixel box, pixel count, ``truncation_ratio`` 0
   (the unclipped extent is unknown), ``occupancy_ratio`` = pixels / box area and ``isMoving``.
   ``pose.txt`` (3-D object poses) is not written: the Recording carries no object boxes.
