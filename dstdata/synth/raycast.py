@@ -190,11 +190,11 @@ class _Accum:
 
 
 def _slab(
-    i: int, lo: F64, hi: F64, o: tuple[F64 | float, ...], inv: tuple[F64, F64, F64],
+    lo: F64, hi: F64, o: tuple[F64 | float, ...], inv: tuple[F64, F64, F64],
     best: F64,
 ) -> tuple[NDArray[np.bool_], F64, NDArray[np.int8]] | None:
-    """Slab test of box ``i``: the mask of rays whose nearest hit so far it beats, the hit
-    distances and face axes (for the masked rays).  Works on 1-D arrays or 2-D views."""
+    """Slab test of the box ``[lo, hi]``: the mask of rays whose nearest hit so far it beats,
+    the hit distances and face axes (for the masked rays).  Works on 1-D arrays or 2-D views."""
     tmins = []
     tf: F64 | None = None
     for a in range(3):
@@ -310,7 +310,7 @@ def cast(
             lo: F64, hi: F64) -> None:
         oi = tuple(common) if common is not None else tuple(c[idx] for c in oc)
         if cyl is None:
-            res = _slab(i, lo, hi, oi, (inv[0][idx], inv[1][idx], inv[2][idx]),
+            res = _slab(lo, hi, oi, (inv[0][idx], inv[1][idx], inv[2][idx]),
                         acc.best[idx])
         else:
             res = _cylinder(cyl, oi, (dc[0][idx], dc[1][idx], dc[2][idx]), acc.best[idx])
@@ -436,7 +436,7 @@ def cast_pinhole(
             continue  # occluded everywhere in its rectangle
         views = (best, acc.kind[win], acc.index[win], acc.face[win])
         if j < n_box:
-            res = _slab(int(j), all_lo[j], all_hi[j], oc,
+            res = _slab(all_lo[j], all_hi[j], oc,
                         (inv[0][win], inv[1][win], inv[2][win]), best)
             if res is not None:
                 _store(views, res, KIND_BOX, int(j))

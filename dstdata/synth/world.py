@@ -380,8 +380,9 @@ class World:
                     s_ = pf[idx * 3 + sa] - lo[ib3 + sa]
                     t_ = pf[idx * 3 + ta] - lo[ib3 + ta]
             # log2 of the footprint: distance · pixel angle / sqrt(cos incidence).
-            lf = (np.log2(raw.distance[idx]) + log2_pa
-                  - 0.5 * np.log2(np.maximum(cos_inc, 0.02))).astype(np.float32)
+            f32 = np.float32
+            lf = (np.log2(raw.distance[idx].astype(f32)) + f32(log2_pa)
+                  - f32(0.5) * np.log2(np.maximum(cos_inc, 0.02).astype(f32)))
             paint = None
             if k == rc.KIND_GROUND and self.road is not None:
                 road = mat == Material.ASPHALT
@@ -531,8 +532,9 @@ def _poles(rng: np.random.Generator, x0: float, x1: float) -> list[Pole]:
 
 def _vehicle(rng: np.random.Generator, inst: int, x: float, y: float, heading: float,
              truck: bool, velocity: tuple[float, float, float]) -> list[Box]:
-    """Boxes of one vehicle whose rear-most point is at ``x`` (heading +1) or front-most at
-    ``x`` (heading -1)… simply its extent starts at ``x``; centred laterally on ``y``."""
+    """Boxes of one vehicle (undercarriage/wheels band, body or cab + cargo, glass cabin)
+    spanning x from ``x`` forwards, centred laterally on ``y``; ``heading`` ±1 puts the
+    bonnet/cab at the high-x (+1) or low-x (−1) end."""
     colour = _tup(np.clip(_CAR_COLOURS[int(rng.integers(len(_CAR_COLOURS)))]
                           * rng.uniform(0.85, 1.1, 3), 0.03, 1.0))
     sem = TRUCK if truck else CAR
