@@ -22,9 +22,10 @@ Scene20`` — the real scene names, in order — then ``Scene21, Scene22, …``;
   ``0, 1, …`` numbering the Recording's vehicle instance ids of the scene in increasing order
   (a scene may hold at most 255 vehicles); ``info.txt`` lists each trackID's label
   (Car/Truck/Van from the majority class of its pixels), model ``Synthetic<instance id>``
-  (the Recording's id, so a reader can map back) and colour ``Unknown``.  ``bbox.txt`` has one row per visible
-  (frame, camera, track) with the inclusive pixel box, pixel count, ``truncation_ratio`` 0
-  (the unclipped extent is unknown), ``occupancy_ratio`` = pixels / box area and ``isMoving``.
+  (the Recording's id, so a reader can map back) and colour ``Unknown``.  ``bbox.txt`` has
+  one row per visible (frame, camera, track) with the inclusive pixel box, pixel count,
+  ``truncation_ratio`` 0 (the unclipped extent is unknown), ``occupancy_ratio`` = pixels / box
+  area and ``isMoving``.
   ``pose.txt`` (3-D object poses) is not written: the Recording carries no object boxes.
 * **extrinsic.txt**: ``camera_T_world`` (world→camera, OpenCV camera axes), 4×4 row-major,
   rows ``frame*2 + cameraID``.  Its world frame is the vKITTI2-style **y-down** frame
@@ -279,7 +280,7 @@ def _write_scene(rec: Recording, root: Path, files: list[Path]) -> None:
             _png(frames_dir / "classSegmentation" / cam / f"classgt_{i:05d}.png",
                  classgt[:, :, ::-1], files)
             inst = lut[r.instance]  # every id of the scene is in `tracks`
-            img = Image.fromarray(inst.astype(np.uint8), mode="P")
+            img = Image.frombytes("P", (k.width, k.height), inst.astype(np.uint8).tobytes())
             img.putpalette(_PALETTE)
             path = frames_dir / "instanceSegmentation" / cam / f"instancegt_{i:05d}.png"
             img.save(path, format="PNG")
