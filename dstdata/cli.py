@@ -206,6 +206,91 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- adjust -------------------------------------------------------------------------------
+def _hxw(text: str) -> tuple[int, int]:
+    h, w = _size(text)
+    return h, w
+
+
+def _add_adjust(sub: argparse._SubParsersAction) -> None:
+    from dstdata.fov import METHODS
+
+    p = sub.add_parser(
+        "adjust",
+        help="write a derived domain: source frames on a target camera's field of view and canvas",
+    )
+    p.add_argument("store", help="store path or fsspec URL")
+    p.add_argument("--source", required=True, help="domain to adjust")
+    p.add_argument("--target", help="domain whose camera (median K) defines the canvas")
+    p.add_argument("--size", required=True, type=_hxw, help="canvas size HxW, e.g. 320x1024")
+    p.add_argument("--out", required=True, help="name of the derived domain")
+    p.add_argument("--method", choices=METHODS, default="fov")
+    p.add_argument("--split", help="adjust only frames of this split")
+    p.add_argument("--workers", type=int, default=1, help="processes, one shard each at a time")
+    for name in ("fx", "fy", "cx", "cy"):
+        p.add_argument(f"--{name}", type=float, help=f"explicit canvas {name} (px, at --size)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing domain")
+    p.set_defaults(handler=_cmd_adjust)
+
+
+def _cmd_adjust(args: argparse.Namespace) -> int:
+    from dstdata.adjust import adjust_domain, canvas_from_domain
+    from dstdata.store import open_store
+    from dstdata.types import Intrinsics
+
+    height, width = args.size
+    store = open_store(args.store)
+    explicit = [args.fx, args.fy, args.cx, args.cy]
+    if args.target and any(v is not None for v in explicit):
+        raise UsageError("give --target or an explicit canvas (--fx --fy --cx --cy), not both")
+    if args.target:
+        canvas = canvas_from_domain(store.domain(args.target), width, height)
+    elif all(v is not None for v in explicit):
+        canvas = Intrinsics(args.fx, args.fy, args.cx, args.cy, width, height)
+    else:
+        raise UsageError("the canvas needs --target DOMAIN or all of --fx --fy --cx --cy")
+    n = len(store.domain(args.source))
+    res = adjust_domain(
+        store,
+        args.source,
+        args.out,
+        canvas,
+        method=args.method,
+        target=args.target,
+        split=args.split,
+        workers=args.workers,
+        overwrite=args.overwrite,
+        progress=_progress(n, f"adjust {args.source}"),
+    )
+    k = res.canvas
+    state = "already up to date" if res.unchanged else f"{res.written} shards written"
+    print(
+        f"domain {res.domain}: {res.frames} frames on canvas {k.width}x{k.height} "
+        f"(fx {k.fx:.2f} fy {k.fy:.2f} cx {k.cx:.2f} cy {k.cy:.2f}, "
+        f"FOV {k.fov_x_deg:.2f}x{k.fov_y_deg:.2f} deg), {state}"
+    )
+    return 0
+
+
+# -- show ---------------------------------------------------------------------------------
+def _add_show(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("show", help="save a preview PNG of one frame: RGB, depth, masks")
+    p.add_argument("store", help="store path or fsspec URL")
+    p.add_argument("--domain", required=True)
+    p.add_argument("--index", type=int, default=0)
+    p.add_argument("--out", default="preview.png")
+    p.set_defaults(handler=_cmd_show)
+
+
+def _cmd_show(args: argparse.Namespace) -> int:
+    from dstdata.preview import save_preview
+    from dstdata.store import open_store
+
+    panels = save_preview(open_store(args.store).domain(args.domain), args.index, args.out)
+    print(f"wrote {args.out} ({', '.join(panels)})")
+    return 0
+
+
 # -- demo ---------------------------------------------------------------------------------
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -239,9 +324,11 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
+    _add_adjust,
     _add_demo,
     _add_info,
     _add_ingest,
+    _add_show,
     _add_validate,
     _add_synth,
 ]

@@ -160,6 +160,9 @@ def _decoded(
                     yield i, None
                 else:
                     yield i, res
+        if pool is not None:
+            pool.close()  # a clean shutdown, so no semaphore outlives the workers
+            pool.join()
     finally:
         if pool is not None:
             pool.terminate()

@@ -1,0 +1,119 @@
+"""Pictures of stored frames for a person to look at (``dstdata show``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from dstdata.store import Domain
+
+__all__ = ["colorize_depth", "frame_panels", "save_preview"]
+
+# Cityscapes trainId colours (RGB), 0..18; 255 (ignore) is black.
+_CITYSCAPES = np.array(
+    [
+        (128, 64, 128),
+        (244, 35, 232),
+        (70, 70, 70),
+        (102, 102, 156),
+        (190, 153, 153),
+        (153, 153, 153),
+        (250, 170, 30),
+        (220, 220, 0),
+        (107, 142, 35),
+        (152, 251, 152),
+        (70, 130, 180),
+        (220, 20, 60),
+        (255, 0, 0),
+        (0, 0, 142),
+        (0, 0, 70),
+        (0, 60, 100),
+        (0, 80, 100),
+        (0, 0, 230),
+        (119, 11, 32),
+    ],
+    dtype=np.uint8,
+)
+
+
+def colorize_depth(depth: NDArray[np.float32], *, max_m: float | None = None) -> NDArray[np.uint8]:
+    """``(H, W, 4)`` RGBA: inverse depth through the turbo map (near = red), alpha 0 where
+    depth is invalid (0).  ``max_m`` defaults to the 99th percentile of valid depth."""
+    valid = depth > 0
+    rgba = np.zeros((*depth.shape, 4), dtype=np.uint8)
+    if not valid.any():
+        return rgba
+    far = max_m or float(np.percentile(depth[valid], 99))
+    near = max(float(depth[valid].min()), 1e-3)
+    inv = np.zeros(depth.shape, dtype=np.float64)
+    inv[valid] = (1 / np.clip(depth[valid], near, far) - 1 / far) / (1 / near - 1 / far)
+    bgr = cv2.applyColorMap((inv * 255).astype(np.uint8), cv2.COLORMAP_TURBO)
+    rgba[..., :3] = bgr[..., ::-1]
+    rgba[..., 3] = np.where(valid, 255, 0)
+    if np.count_nonzero(valid) < 0.3 * valid.size:  # sparse LiDAR: fatten points to be seen
+        grown = cv2.dilate(rgba, np.ones((3, 3), np.uint8))
+        rgba = np.where(rgba[..., 3:] > 0, rgba, grown)
+    return rgba
+
+
+def _rgba(img: NDArray[Any]) -> NDArray[np.uint8]:
+    if img.ndim == 2:
+        img = np.repeat(img[:, :, None], 3, axis=2)
+    if img.shape[2] == 3:
+        img = np.concatenate([img, np.full((*img.shape[:2], 1), 255, np.uint8)], axis=2)
+    return img.astype(np.uint8)
+
+
+def frame_panels(domain: Domain, index: int) -> dict[str, NDArray[np.uint8]]:
+    """Named RGBA panels of frame ``index``: rgb, depth and every mask the domain holds."""
+    names = domain.array_names
+    panels = {"rgb": _rgba(domain.read("image", index))}
+    if "depth" in names:
+        panels["depth"] = colorize_depth(domain.read("depth", index))
+    if "valid" in names:
+        panels["valid"] = _rgba(domain.read("valid", index) * 255)
+    if "semantic" in names:
+        sem = domain.read("semantic", index)
+        panels["semantic"] = _rgba(
+            np.where(sem[..., None] < len(_CITYSCAPES), _CITYSCAPES[np.minimum(sem, 18)], 0)
+        )
+    if "instance" in names:
+        inst = domain.read("instance", index).astype(np.uint32)
+        rng = np.random.default_rng(0).integers(64, 256, (int(inst.max()) + 1, 3), dtype=np.uint8)
+        rng[0] = 0
+        panels["instance"] = _rgba(rng[inst])
+    if "motion" in names:
+        panels["motion"] = _rgba(domain.read("motion", index) * 255)
+    return panels
+
+
+def save_preview(domain: Domain, index: int, out: str | Path) -> list[str]:
+    """Write the panels of frame ``index`` as one PNG, two per row with their names;
+    return the panel names."""
+    panels = frame_panels(domain, index)
+    h, w = next(iter(panels.values())).shape[:2]
+    label = 22
+    cells = []
+    for name, p in panels.items():
+        cell = np.zeros((h + label, w, 4), np.uint8)
+        cell[:label, :, 3] = 255
+        cv2.putText(cell, name, (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255, 255), 1)
+        cell[label:] = p
+        cells.append(cell)
+    if len(cells) % 2:
+        cells.append(np.zeros_like(cells[0]))
+    rows = [np.hstack(cells[i : i + 2]) for i in range(0, len(cells), 2)]
+    grid = np.vstack(rows)
+    row = domain.row(index)
+    title = f"{domain.name}[{index}] {row['dataset']}/{row['sequence']}/{row['frame_key']}"
+    banner = np.zeros((label, grid.shape[1], 4), np.uint8)
+    banner[..., 3] = 255
+    cv2.putText(banner, title, (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255, 255), 1)
+    rgba = np.vstack([banner, grid])
+    bgra = rgba[..., [2, 1, 0, 3]]
+    cv2.imwrite(str(out), bgra)
+    return list(panels)

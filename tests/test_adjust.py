@@ -1,0 +1,94 @@
+"""Derived domains through the store: canvas from a target, validate, resume, CLI."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dstdata.adjust import adjust_domain, canvas_from_domain
+from dstdata.cli import main
+from dstdata.errors import StoreExistsError
+from dstdata.fov import adjust_frame
+from dstdata.store import Store, spec_for_frames, write_frames
+from dstdata.testing import make_frame
+from dstdata.types import Intrinsics
+from dstdata.validate import validate_store
+
+WIDE = Intrinsics(40.0, 40.0, 31.5, 15.5, 64, 32)  # source: wide FOV
+NARROW = Intrinsics(90.0, 88.0, 40.2, 22.9, 80, 48)  # target: narrow FOV, off-centre
+
+
+@pytest.fixture
+def two_domains(store: Store) -> Store:
+    src = [make_frame(i, size=(64, 32), intrinsics=WIDE, sequence=f"s{i // 4}", semantic=True,
+                      split="train" if i < 6 else "val") for i in range(8)]
+    tgt = [make_frame(i, size=(80, 48), intrinsics=NARROW) for i in range(3)]
+    write_frames(store, "src", src, spec=spec_for_frames(src, shard_frames=3))
+    write_frames(store, "tgt", tgt)
+    return store
+
+
+def test_canvas_is_the_target_median_k_scaled(two_domains: Store) -> None:
+    k = canvas_from_domain(two_domains.domain("tgt"), 160, 96)
+    assert (k.fx, k.fy, k.width, k.height) == (180.0, 176.0, 160, 96)
+    assert k.cx == pytest.approx(2 * (40.2 + 0.5) - 0.5)
+
+
+def test_adjusted_domain_holds_each_frame_warped(two_domains: Store) -> None:
+    canvas = canvas_from_domain(two_domains.domain("tgt"), 80, 48)
+    res = adjust_domain(two_domains, "src", "src_on_tgt", canvas, target="tgt", workers=2)
+    assert (res.frames, res.written) == (8, 3)
+    d = two_domains.domain("src_on_tgt")
+    assert d.attrs["canvas_K"] == {"fx": 90.0, "fy": 88.0, "cx": 40.2, "cy": 22.9}
+    assert d.attrs["kind"] == "derived" and d.attrs["source_domain"] == "src"
+    src = two_domains.domain("src")
+    for i in (0, 5):
+        expected = adjust_frame(src.read_frame(i), canvas)
+        np.testing.assert_array_equal(d.read("image", i), expected.frame.image)
+        np.testing.assert_array_equal(d.read("depth", i), expected.frame.depth)
+        np.testing.assert_array_equal(d.read("valid", i), expected.valid)
+        row = d.row(i)
+        assert row["source_frame"] == i and row["source_domain"] == "src"
+        np.testing.assert_allclose(row["affine"], expected.affine.ravel())
+        assert d.intrinsics(i) == canvas
+    assert validate_store(two_domains.url, deep=True) == []
+    # prev/next stay within the source sequences
+    assert d.frames.column("prev").to_pylist() == [-1, 0, 1, 2, -1, 4, 5, 6]
+
+
+def test_split_selection_idempotence_and_overwrite(two_domains: Store) -> None:
+    canvas = canvas_from_domain(two_domains.domain("tgt"), 80, 48)
+    res = adjust_domain(two_domains, "src", "val", canvas, split="val")
+    assert res.frames == 2
+    assert two_domains.domain("val").frames.column("source_frame").to_pylist() == [6, 7]
+    assert adjust_domain(two_domains, "src", "val", canvas, split="val").unchanged
+    with pytest.raises(StoreExistsError, match="exists with other content"):
+        adjust_domain(two_domains, "src", "val", canvas, split="train")
+
+
+def test_naive_methods_record_their_own_k(two_domains: Store) -> None:
+    canvas = canvas_from_domain(two_domains.domain("tgt"), 80, 48)
+    adjust_domain(two_domains, "src", "naive", canvas, method="naive-crop")
+    # the naive methods do not claim the canvas K, so validate does not demand it
+    assert validate_store(two_domains.url) == []
+    assert two_domains.domain("naive").intrinsics(0).fx == WIDE.fx
+
+
+def test_cli_adjust_and_show(two_domains: Store, tmp_path: Path,
+                             capsys: pytest.CaptureFixture[str]) -> None:
+    url = two_domains.url
+    assert main(["adjust", url, "--source", "src", "--target", "tgt", "--size", "48x80",
+                 "--out", "a"]) == 0
+    assert "8 frames on canvas 80x48" in capsys.readouterr().out
+    assert main(["adjust", url, "--source", "src", "--size", "48x80", "--out", "b",
+                 "--fx", "50", "--fy", "50", "--cx", "39.5", "--cy", "23.5"]) == 0
+    assert main(["adjust", url, "--source", "src", "--size", "48x80", "--out", "c"]) == 2
+    assert "needs --target" in capsys.readouterr().err
+    png = tmp_path / "p.png"
+    assert main(["show", url, "--domain", "a", "--index", "2", "--out", str(png)]) == 0
+    import cv2
+
+    img = cv2.imread(str(png), cv2.IMREAD_UNCHANGED)
+    assert img.shape[2] == 4  # RGBA: invalid depth is transparent
+    assert img.shape[1] == 2 * 80
+    assert (img[..., 3] == 0).any()
