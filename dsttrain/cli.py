@@ -1,0 +1,226 @@
+"""``dsttrain`` command line: a thin shell — parse, call one library function, print.
+
+Subcommands (one small ``_cmd_*`` function each, registered in :data:`COMMANDS`; a new one adds
+a parser builder and a function there):
+
+* ``dsttrain fit-scale --pred P.npz --gt G.npz [--method pairwise|origin] [--filter 0.15]
+  --out fit.json [--plot scatter.png]``
+* ``dsttrain evaluate --pred P.npz --gt G.npz [--scale fit.json | --median-scaling]
+  [--crop garg|eigen|none] [--cap 80] --out metrics.json``
+
+Input format (until the store pipeline exists): an ``.npz`` with one 2-D array per image —
+predicted up-to-scale depth in ``P.npz``, GT depth in metres (``0`` = no measurement) in
+``G.npz`` — under the same keys in both files.  Images are taken in natural key order (digit
+runs compared as numbers), so ``0000, 0001, …`` and numpy's ``arr_0 … arr_10`` both work;
+images may differ in size, but each prediction must match its GT's size.
+
+``fit.json`` holds ``G_dscale`` (the one ``evaluate --scale`` applies: the filtered fit when
+``--filter`` was given, else the fit on all predictions), ``method``, and the full fits under
+``all`` and ``filtered`` (null without ``--filter``).
+
+Errors of this project (:class:`dstdata.errors.DstDataError`) are printed as
+``TypeName: message`` on stderr with exit status 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dstdata.errors import DstDataError, InvalidValueError, MissingFileError, UsageError
+from dsttrain.metrics import CROPS, evaluate_depth
+from dsttrain.scale import fit_scale
+
+__all__ = ["COMMANDS", "NpzImages", "main"]
+
+
+def _natural_key(name: str) -> list[Any]:
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", name)]
+
+
+class NpzImages(Sequence[NDArray[Any]]):
+    """The per-image arrays of one ``.npz`` file, in natural key order, read lazily."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise MissingFileError(f"{self.path}: no such file (expected an .npz of per-image "
+                                   "depth arrays)")
+        try:
+            self._npz = np.load(self.path, allow_pickle=False)
+        except (OSError, ValueError) as exc:
+            raise UsageError(f"{self.path}: not a readable .npz file ({exc})") from exc
+        self.keys = sorted(self._npz.files, key=_natural_key)
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def __getitem__(self, index: int) -> NDArray[Any]:  # type: ignore[override]
+        return np.asarray(self._npz[self.keys[index]])
+
+    def __iter__(self) -> Iterator[NDArray[Any]]:
+        return (self[i] for i in range(len(self)))
+
+    def close(self) -> None:
+        self._npz.close()
+
+
+@contextmanager
+def _pair(pred_path: str, gt_path: str) -> Iterator[tuple[NpzImages, NpzImages]]:
+    """Both files, checked to hold the same keys; closed on exit."""
+    pred = NpzImages(pred_path)
+    try:
+        gt = NpzImages(gt_path)
+    except DstDataError:
+        pred.close()
+        raise
+    try:
+        _check_pair(pred, gt)
+        yield pred, gt
+    finally:
+        pred.close()
+        gt.close()
+
+
+def _check_pair(pred: NpzImages, gt: NpzImages) -> None:
+    if pred.keys != gt.keys:
+        only_p = sorted(set(pred.keys) - set(gt.keys))[:5]
+        only_g = sorted(set(gt.keys) - set(pred.keys))[:5]
+        raise UsageError(f"{pred.path} and {gt.path} must hold the same image keys; only in "
+                         f"pred: {only_p}, only in gt: {only_g}")
+    if not pred.keys:
+        raise UsageError(f"{pred.path} holds no image")
+
+
+def _write_json(path: str, data: dict[str, Any]) -> None:
+    Path(path).write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
+
+
+def _build_fit_scale(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--pred", required=True, help="npz of predicted up-to-scale depth")
+    p.add_argument("--gt", required=True, help="npz of GT depth (m), same keys")
+    p.add_argument("--method", choices=["pairwise", "origin"], default="pairwise",
+                   help="pairwise Theil–Sen (the paper) or median of gt/pred")
+    p.add_argument("--filter", type=float, default=None, metavar="MAX_ABS_REL_NORM",
+                   help="also fit on pixels with AbsRel_norm below this (paper: 0.15)")
+    p.add_argument("--cap", type=float, default=80.0, help="valid GT below this (m)")
+    p.add_argument("--out", required=True, help="fit.json to write")
+    p.add_argument("--plot", default=None, help="scatter PNG (Figure 4) to write")
+
+
+def _cmd_fit_scale(args: argparse.Namespace) -> int:
+    if args.filter is not None and not args.filter > 0:
+        raise UsageError(f"--filter must be positive, got {args.filter}")
+    with _pair(args.pred, args.gt) as (pred, gt):
+        fit = fit_scale(pred, gt, method=args.method, cap=args.cap)
+        filtered = None
+        if args.filter is not None:
+            filtered = fit_scale(pred, gt, method=args.method, cap=args.cap,
+                                 max_abs_rel_norm=args.filter)
+        if args.plot:
+            from dsttrain.report import plot_scale_fit  # local: matplotlib is slow to import
+
+            plot_scale_fit(pred, gt, fit, args.plot, filtered=filtered)
+    chosen = filtered or fit
+    _write_json(args.out, {"G_dscale": chosen.G_dscale, "method": args.method,
+                           "all": fit.to_dict(),
+                           "filtered": None if filtered is None else filtered.to_dict()})
+    print(f"G_dscale = {fit.G_dscale:.6g} ({args.method}, {fit.n_points} pixels, "
+          f"{fit.n_images} images, Pearson {fit.pearson:.3f}); I_dscale = "
+          f"{fit.I_dscale_mean:.4g} ± {fit.I_dscale_std:.3g}")
+    if filtered is not None:
+        print(f"AbsRel_norm < {args.filter:g}: G_dscale = {filtered.G_dscale:.6g}, "
+              f"{100 * filtered.remaining_fraction:.1f} % of pixels kept, Pearson "
+              f"{filtered.pearson:.3f}")
+    if args.plot:
+        print(f"wrote {args.plot}")
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _build_evaluate(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--pred", required=True, help="npz of predicted depth")
+    p.add_argument("--gt", required=True, help="npz of GT depth (m), same keys")
+    how = p.add_mutually_exclusive_group()
+    how.add_argument("--scale", default=None, metavar="FIT_JSON",
+                     help="multiply predictions by G_dscale from this fit.json")
+    how.add_argument("--median-scaling", action="store_true",
+                     help="scale each image by median(gt)/median(pred)")
+    p.add_argument("--crop", choices=CROPS, default="none", help="evaluation crop")
+    p.add_argument("--cap", type=float, default=80.0, help="max GT depth and prediction (m)")
+    p.add_argument("--out", required=True, help="metrics.json to write")
+
+
+def _read_scale(path: str) -> float:
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError as exc:
+        raise MissingFileError(f"{path}: no such scale file (write one with fit-scale)") from exc
+    except json.JSONDecodeError as exc:
+        raise UsageError(f"{path}: not JSON ({exc})") from exc
+    scale = data.get("G_dscale") if isinstance(data, dict) else None
+    if not isinstance(scale, int | float):
+        raise InvalidValueError(f"{path}: no numeric 'G_dscale' (got {scale!r})")
+    return float(scale)
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    scale = 1.0 if args.scale is None else _read_scale(args.scale)
+    with _pair(args.pred, args.gt) as (pred, gt):
+        m = evaluate_depth(pred, gt, scale=scale, median_scaling=args.median_scaling,
+                           crop=args.crop, cap=args.cap)
+    _write_json(args.out, m.to_dict())
+    print(f"AbsRel {m.abs_rel:.4f}  SqRel {m.sq_rel:.4f}  RMSE {m.rmse:.3f}  RMSE_log "
+          f"{m.rmse_log:.4f}  δ1 {m.delta1:.3f}  δ2 {m.delta2:.3f}  δ3 {m.delta3:.3f}")
+    print(f"AbsRel_norm {m.abs_rel_norm:.4f}  scale_ratio {m.scale_ratio:.3f} ± "
+          f"{m.scale_ratio_std:.3f}  ({m.n_images_evaluated} of {m.n_images} images, "
+          f"{m.n_pixels} pixels)")
+    if m.skipped_images:
+        print(f"left out (no valid GT pixel): images {list(m.skipped_images)}")
+    print(f"wrote {args.out}")
+    return 0
+
+
+Builder = Callable[[argparse.ArgumentParser], None]
+Command = Callable[[argparse.Namespace], int]
+
+COMMANDS: dict[str, tuple[str, Builder, Command]] = {
+    "fit-scale": ("fit G_dscale (GT on predicted depth) over a split", _build_fit_scale,
+                  _cmd_fit_scale),
+    "evaluate": ("depth metrics of predictions against GT", _build_evaluate, _cmd_evaluate),
+}
+"""name → (help, argument builder, handler); add train / predict here."""
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="dsttrain", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name, (text, build, handler) in COMMANDS.items():
+        p = sub.add_parser(name, help=text, description=text)
+        build(p)
+        p.set_defaults(handler=handler)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run one subcommand; returns the exit status (1 on a project error)."""
+    args = _parser().parse_args(argv)
+    try:
+        status: int = args.handler(args)
+    except DstDataError as exc:
+        print(f"{type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+    return status
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,179 @@
+"""Depth metrics against a Monodepth2-style reference, masks, crops and averaging."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dstdata.errors import InvalidValueError, ShapeError
+from dsttrain.metrics import crop_mask, eigen_crop, evaluate_depth, garg_crop, image_errors
+
+
+def _reference_errors(gt: np.ndarray, pred: np.ndarray) -> list[float]:
+    """Monodepth2 ``compute_errors`` as methods.md §1.6 writes it, plus KITTI's SILog."""
+    thresh = np.maximum(gt / pred, pred / gt)
+    a1 = (thresh < 1.25).mean()
+    a2 = (thresh < 1.25**2).mean()
+    a3 = (thresh < 1.25**3).mean()
+    rmse = np.sqrt(((gt - pred) ** 2).mean())
+    rmse_log = np.sqrt(((np.log(gt) - np.log(pred)) ** 2).mean())
+    abs_rel = np.mean(np.abs(gt - pred) / gt)
+    sq_rel = np.mean(((gt - pred) ** 2) / gt)
+    e = np.log(pred) - np.log(gt)
+    silog = np.sqrt(np.mean(e**2) - np.mean(e) ** 2) * 100
+    return [abs_rel, sq_rel, rmse, rmse_log, a1, a2, a3, silog]
+
+
+def _reference_evaluate(preds: list[np.ndarray], gts: list[np.ndarray], *, median: bool,
+                        crop: str) -> np.ndarray:
+    """Monodepth2's evaluate loop: mask, crop, median scaling, clamp, per image then mean."""
+    errors = []
+    for pred, gt in zip(preds, gts, strict=True):
+        h, w = gt.shape
+        mask = (gt > 1e-3) & (gt < 80)
+        if crop == "garg":
+            c = np.array([0.40810811 * h, 0.99189189 * h, 0.03594771 * w,
+                          0.96405229 * w]).astype(np.int32)
+            crop_m = np.zeros(mask.shape)
+            crop_m[c[0]:c[1], c[2]:c[3]] = 1
+            mask = np.logical_and(mask, crop_m)
+        p, g = pred[mask], gt[mask]
+        if median:
+            p = p * (np.median(g) / np.median(p))
+        p = np.clip(p, 1e-3, 80)
+        errors.append(_reference_errors(g, p))
+    return np.array(errors).mean(0)
+
+
+def _images(seed: int, n: int = 4) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    r = np.random.default_rng(seed)
+    preds, gts = [], []
+    for i in range(n):
+        shape = (60 + 7 * i, 200 - 9 * i)
+        gt = r.uniform(0.5, 95, shape)  # some above the 80 m cap
+        gt[r.random(shape) < 0.5] = 0
+        pred = gt * r.uniform(0.7, 1.3, shape) + r.normal(0, 2, shape)
+        pred[0, :5] = [-1.0, 0.0, 200.0, 1e-6, 90.0]  # exercises the clamp
+        preds.append(pred)
+        gts.append(gt)
+    return preds, gts
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_image_errors_match_the_reference(seed: int) -> None:
+    r = np.random.default_rng(seed)
+    gt = r.uniform(1, 80, 500)
+    pred = gt * r.lognormal(0, 0.3, 500)
+    np.testing.assert_allclose(image_errors(gt, pred), _reference_errors(gt, pred), rtol=1e-12)
+
+
+@pytest.mark.parametrize(("median", "crop"), [(False, "none"), (True, "none"), (True, "garg"),
+                                              (False, "garg")])
+@pytest.mark.parametrize("seed", range(3))
+def test_evaluate_matches_the_reference_loop(seed: int, median: bool, crop: str) -> None:
+    preds, gts = _images(seed)
+    m = evaluate_depth(preds, gts, median_scaling=median, crop=crop)  # type: ignore[arg-type]
+    got = [m.abs_rel, m.sq_rel, m.rmse, m.rmse_log, m.delta1, m.delta2, m.delta3, m.silog]
+    np.testing.assert_allclose(got, _reference_evaluate(preds, gts, median=median, crop=crop),
+                               rtol=1e-10)
+    assert m.n_images == m.n_images_evaluated == 4 and not m.skipped_images
+
+
+def test_metrics_are_averaged_per_image_not_pooled() -> None:
+    gt_a, gt_b = np.full((1, 10), 10.0), np.full((1, 1000), 10.0)
+    m = evaluate_depth([gt_a * 1.5, gt_b], [gt_a, gt_b])
+    assert m.abs_rel == pytest.approx(0.25)  # (0.5 + 0) / 2; pooling would give ~0.005
+    assert m.n_pixels == 1010
+
+
+def test_global_scale_median_scaling_and_scale_ratio() -> None:
+    preds, gts = _images(1)
+    up_to_scale = [p / 40.0 for p in preds]
+    scaled = evaluate_depth(up_to_scale, gts, scale=40.0)
+    metric = evaluate_depth(preds, gts)
+    assert scaled.abs_rel == pytest.approx(metric.abs_rel, rel=1e-12)
+    assert scaled.scaling == "global" and scaled.scale == 40.0
+    # AbsRel_norm does not depend on the scale; with median scaling AbsRel is AbsRel_norm
+    assert scaled.abs_rel_norm == pytest.approx(metric.abs_rel_norm, rel=1e-12)
+    med = evaluate_depth(up_to_scale, gts, median_scaling=True)
+    assert med.abs_rel == pytest.approx(med.abs_rel_norm, rel=1e-12)
+    # scale_ratio: mean over images of median(pred / gt)
+    exact = [g * 1.1 for g in gts]
+    ratio = evaluate_depth(exact, gts)
+    assert ratio.scale_ratio == pytest.approx(1.1) and ratio.scale_ratio_std < 1e-12
+    expected = [np.median(p[(g > 1e-3) & (g < 80)] / g[(g > 1e-3) & (g < 80)])
+                for p, g in zip(preds, gts, strict=True)]
+    assert metric.scale_ratio == pytest.approx(np.mean(expected))
+    assert metric.scale_ratio_std == pytest.approx(np.std(expected))
+
+
+def test_image_without_valid_pixel_is_excluded_and_counted() -> None:
+    preds, gts = _images(2, n=3)
+    full = evaluate_depth([preds[0], preds[2]], [gts[0], gts[2]])
+    gts_empty = [gts[0], np.zeros_like(gts[1]), gts[2]]
+    m = evaluate_depth(preds, gts_empty)
+    assert m.skipped_images == (1,) and m.n_images == 3 and m.n_images_evaluated == 2
+    assert m.abs_rel == pytest.approx(full.abs_rel, rel=1e-12)  # not averaged in as a zero
+    # a GT image entirely outside the crop counts as empty too
+    only_top = np.zeros((100, 100))
+    only_top[:10] = 5.0
+    m2 = evaluate_depth([np.ones((100, 100)), preds[0]], [only_top, gts[0]], crop="garg")
+    assert m2.skipped_images == (0,)
+
+
+def test_all_invalid_is_a_clear_error() -> None:
+    with pytest.raises(InvalidValueError, match="none of the 2 image"):
+        evaluate_depth([np.ones((5, 5))] * 2, [np.zeros((5, 5)), np.full((5, 5), 100.0)])
+
+
+def test_bad_inputs() -> None:
+    preds, gts = _images(3, n=2)
+    with pytest.raises(ShapeError, match="differ"):
+        evaluate_depth([preds[0]], [gts[1]])
+    with pytest.raises(ShapeError, match="fewer images"):
+        evaluate_depth(preds[:1], gts)
+    with pytest.raises(ShapeError, match="more images"):
+        evaluate_depth(preds, gts[:1])
+    nan_pred = preds[0].copy()
+    nan_pred[gts[0] > 1] = np.nan
+    with pytest.raises(InvalidValueError, match="non-finite"):
+        evaluate_depth([nan_pred], [gts[0]])
+    with pytest.raises(InvalidValueError, match="scale"):
+        evaluate_depth(preds, gts, scale=0.0)
+    with pytest.raises(InvalidValueError, match="crop"):
+        crop_mask((4, 4), "center")  # type: ignore[arg-type]
+
+
+# formats.md §1.5: the five KITTI raw rectified sizes and their Garg crops (rows, cols)
+KITTI_GARG = {
+    (375, 1242): (153, 371, 44, 1197),
+    (370, 1224): (151, 366, 43, 1180),
+    (374, 1238): (152, 370, 44, 1193),
+    (370, 1226): (151, 366, 44, 1181),
+    (376, 1241): (153, 372, 44, 1196),
+}
+
+
+@pytest.mark.parametrize(("size", "expected"), list(KITTI_GARG.items()))
+def test_garg_crop_at_the_five_kitti_sizes(size: tuple[int, int],
+                                           expected: tuple[int, int, int, int]) -> None:
+    rows, cols = garg_crop(*size)
+    assert (rows.start, rows.stop, cols.start, cols.stop) == expected
+    mask = crop_mask(size, "garg")
+    assert mask.sum() == (expected[1] - expected[0]) * (expected[3] - expected[2])
+    assert mask[expected[0], expected[2]] and not mask[expected[0] - 1, expected[2]]
+
+
+@pytest.mark.parametrize("size", list(KITTI_GARG))
+def test_eigen_crop_at_the_five_kitti_sizes(size: tuple[int, int]) -> None:
+    h, w = size
+    rows, cols = eigen_crop(h, w)
+    assert (rows.start, rows.stop) == (int(0.3324324 * h), int(0.91351351 * h))
+    assert (cols.start, cols.stop) == (int(0.0359477 * w), int(0.96405229 * w))
+    assert rows.start < garg_crop(h, w)[0].start  # Eigen keeps more sky than Garg
+    assert crop_mask(size, "none").all()
+
+
+def test_eigen_crop_at_the_common_size() -> None:
+    rows, cols = eigen_crop(375, 1242)
+    assert (rows.start, rows.stop, cols.start, cols.stop) == (124, 342, 44, 1197)
