@@ -95,6 +95,7 @@ MIN_DIST_M = 1.0
 #: ``map_pointcloud_to_image``'s margin: keep ``MARGIN_PX < u < W − MARGIN_PX`` (same for v).
 MARGIN_PX = 1.0
 _PCD_FLOATS = 5  # x, y, z, intensity, ring index (float32 each)
+_SD_FIELDS = ("token", "filename", "sample_token", "calibrated_sensor_token", "ego_pose_token")
 _TABLES = ("sensor", "calibrated_sensor", "ego_pose", "sample", "sample_data", "scene")
 
 # nuscenes-devkit 1.2.0 nuscenes/utils/splits.py, as ranges of scene numbers (scene-NNNN);
@@ -227,6 +228,11 @@ def record_pose(rec: Mapping[str, Any], table: Path, frame: str) -> Pose:
         return Pose.from_quat_wxyz(rec["rotation"], t)
     except PoseError as e:
         raise PoseError(f"{where(table, frame, f'{name}.rotation')}: {e}") from None
+
+
+def _slim(sd: Mapping[str, Any]) -> dict[str, Any]:
+    """The sample_data fields :meth:`NuScenesSource.load` reads (kept small: refs pickle)."""
+    return {k: sd.get(k) for k in _SD_FIELDS}
 
 
 def _channel(sd: Mapping[str, Any], cs: Mapping[str, Any], sensors: Mapping[str, Any]) -> str:
@@ -384,13 +390,13 @@ class NuScenesSource:
             raise CalibrationError(f"{at}: {w!r}x{h!r}, expected the image size in pixels (> 0)")
         key = sd.get("is_key_frame") is True
         cs, ego = t["calibrated_sensor"], t["ego_pose"]
-        payload: dict[str, Any] = {"key": key, "cam": sd,
+        payload: dict[str, Any] = {"key": key, "cam": _slim(sd),
                                    "cam_cs": cs.get(sd.get("calibrated_sensor_token")),
                                    "cam_ego": ego.get(sd.get("ego_pose_token"))}
         files = [str(sd.get("filename"))]
         if key:
             lid = lidar_of.get(sd.get("sample_token"))
-            payload["lidar"] = lid
+            payload["lidar"] = None if lid is None else _slim(lid)
             if lid is not None:
                 payload["lidar_cs"] = cs.get(lid.get("calibrated_sensor_token"))
                 payload["lidar_ego"] = ego.get(lid.get("ego_pose_token"))

@@ -9,6 +9,7 @@ by ``bash .ci/devkit-env.sh``) and compare its ``map_pointcloud_to_image`` with 
 from __future__ import annotations
 
 import json
+import pickle
 import shutil
 import subprocess
 from collections.abc import Callable
@@ -30,9 +31,9 @@ from dstdata.errors import (
     UsageError,
 )
 from dstdata.ingest import ingest
-from dstdata.sources import SourceOptions, open_source
+from dstdata.sources import Source, SourceOptions, open_source
 from dstdata.sources.nuscenes import NuScenesSource, split_scenes
-from dstdata.store import Domain, create_store
+from dstdata.store import Domain, create_store, open_store
 from dstdata.synth import SynthConfig, record
 from dstdata.synth.drive import record_drive
 from dstdata.synth.recording import CameraSpec, Recording
@@ -258,6 +259,9 @@ def test_versions_and_cameras(tree: tuple[Path, list[Recording]], tmp_path: Path
         NuScenesSource(root, SourceOptions())
     assert NuScenesSource(root, SourceOptions(split="mini_train")).version == "v1.0-mini"
     assert NuScenesSource(root, SourceOptions(split="val")).version == "v1.0-trainval"
+    src = NuScenesSource(tree[0], SourceOptions(camera="CAM_FRONT"))
+    assert isinstance(src, Source)
+    assert pickle.loads(pickle.dumps(src)).plan() == src.plan()  # workers get it pickled
     with pytest.raises(MissingFileError, match=r"no v1\.0-"):
         NuScenesSource(tmp_path / "root" / VERSION, SourceOptions())
     with pytest.raises(UsageError, match=r"'CAM_BACK' is not a camera channel .*\['CAM_FRONT'\]"):
@@ -441,6 +445,30 @@ def test_bad_tables(tree: tuple[Path, list[Recording]], tmp_path: Path) -> None:
     with pytest.raises(CalibrationError, match=rf"sample_data\[{cam['token']}\].sample_token"):
         open_source("nuscenes", root).plan()
     assert isinstance(CalibrationError("x"), SourceError)
+
+
+def test_cli(tree: tuple[Path, list[Recording]], tmp_path: Path,
+             capsys: pytest.CaptureFixture[str]) -> None:
+    """``dstdata ingest nuscenes ROOT --store S``: a split file, and a damaged frame that
+    ``--on-error skip`` reports while ``raise`` exits 1 naming it."""
+    from dstdata.cli import main
+
+    root = tmp_path / "root"
+    shutil.copytree(tree[0], root)
+    cam = _first(tables(root), scene=1, key=False)
+    d_garbage_jpeg(root, cam)
+    split = tmp_path / "val_scenes.txt"
+    split.write_text("scene-0103\n")
+    store = str(tmp_path / "store")
+    args = ["ingest", "nuscenes", str(root), "--store", store, "--split-file", str(split)]
+    assert main(args) == 1
+    assert f"frame nuscenes/scene-0103/{cam['token']}, field image" in capsys.readouterr().err
+    assert main([*args, "--on-error", "skip", "--overwrite"]) == 0
+    d = open_store(store).domain("nuscenes")
+    assert len(d) == 6
+    assert set(d.frames.column("split").to_pylist()) == {"val_scenes"}
+    assert d.report()["skipped"][0]["frame"] == f"nuscenes/scene-0103/{cam['token']}"
+    assert main(["validate", store, "--deep"]) == 0
 
 
 # -- the official devkit -------------------------------------------------------------------
