@@ -238,9 +238,18 @@ def velodyne_depth(points: NDArray[np.floating[Any]], cam_T_velo: NDArray[np.flo
                    k: Intrinsics) -> NDArray[np.float32]:
     """Sparse z-depth ``(H, W)`` float32 metres of ``(N, ≥3)`` Velodyne points seen by the
     camera ``cam_T_velo`` (4×4), with the rasteriser's rounding and z-buffer."""
-    p = np.asarray(points[:, :3], dtype=np.float64)
-    p = p[np.all(np.isfinite(p), axis=1)]
-    p_cam = p @ cam_T_velo[:3, :3].T + cam_T_velo[:3, 3]
+    r, t = cam_T_velo[:3, :3], cam_T_velo[:3, 3]
+    x0, y0, z0 = (np.asarray(points[:, j], dtype=np.float64) for j in range(3))
+    # z first, so only the part of the sweep in front of the camera is transformed (column
+    # arithmetic: several times faster than an (N, 3) @ (3, 3) product); NaN z fails the
+    # test, NaN x or y is dropped by the finiteness check
+    z = r[2, 0] * x0 + r[2, 1] * y0 + r[2, 2] * z0 + t[2]
+    keep = z > _MIN_Z_M
+    x0, y0, z0, z = x0[keep], y0[keep], z0[keep], z[keep]
+    x = r[0, 0] * x0 + r[0, 1] * y0 + r[0, 2] * z0 + t[0]
+    y = r[1, 0] * x0 + r[1, 1] * y0 + r[1, 2] * z0 + t[1]
+    p_cam = np.stack([x, y, z], axis=1)
+    p_cam = p_cam[np.isfinite(p_cam).all(axis=1)]
     return rasterize_depth(p_cam, k, min_depth_m=_MIN_Z_M)
 
 
@@ -443,7 +452,7 @@ class KittiSource:
             ref = self._plan_frame(pick, date, drive, name, image_rel, base)
         except SourceError as e:
             w, h = self._plan_size(date, pick.camera, None)
-            msg = f"{pick.origin}: {e}" if pick.origin else str(e)
+            msg = f"split file {pick.origin}: {e}" if pick.origin else str(e)
             return FrameRef(**base, timestamp_us=0, width=w, height=h, files=(image_rel,),
                             payload={"error": [type(e).__name__, msg]})
         return ref
