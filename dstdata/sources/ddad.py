@@ -198,10 +198,11 @@ class DdadSource:
             raise UsageError(f"DDAD depth {self.options.depth!r} unknown; expected 'lidar' "
                              "(the only ground truth DDAD ships)")
         self._calib_cache: dict[str, Any] = {}
+        self._plan: list[FrameRef] | None = None
 
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
-        state["_calib_cache"] = {}  # workers re-read what they need
+        state["_calib_cache"], state["_plan"] = {}, None  # workers re-read what they need
         return state
 
     @property
@@ -213,8 +214,9 @@ class DdadSource:
             "dataset": DATASET,
             "camera": self.camera,
             "depth_cap_m": DEPTH_CAP_M,
-            "depth_source": "lidar: camera_T_world(t_camera) · world_T_lidar(t_lidar), "
-                            "nearest pixel centre, closest point wins",
+            "depth_source": "lidar",
+            "depth_projection": "camera_T_world(t_camera) · world_T_lidar(t_lidar); nearest "
+                                "pixel centre, closest point wins; camera z ≤ depth_cap_m",
             "dataset_json": self.dataset_json.name,
         }
 
@@ -222,7 +224,12 @@ class DdadSource:
 
     def plan(self) -> list[FrameRef]:
         """Every selected camera datum, scene by scene (split order, then the dataset JSON's
-        order), in time order within a scene.  Reads only JSON."""
+        order), in time order within a scene.  Reads only JSON, once per source object."""
+        if self._plan is None:
+            self._plan = self._make_plan()
+        return list(self._plan)
+
+    def _make_plan(self) -> list[FrameRef]:
         ds_path = self.dataset_json
         dataset = _read_json(ds_path, CorruptFileError)
         splits = _get(dataset, "scene_splits", dict, ds_path, None, "scene_splits",
