@@ -29,6 +29,7 @@ _MIN_ENUMERATION = 100_000
 _MAX_SAMPLE = 1 << 23
 _MIN_SAMPLE = 1024
 _MAX_ROUNDS = 60
+MAX_POINTS = 90_000_000  # int32 positions, and exact float64 rank keys (n² < 2⁵³)
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,10 @@ class Pool:
     """Points sorted by (x, y), with the pieces the selection needs."""
 
     def __init__(self, x: F64, y: F64) -> None:
+        if x.size > MAX_POINTS:
+            raise InvalidValueError(f"{x.size} points is more than the {MAX_POINTS} an exact "
+                                    "Theil–Sen fit supports here; subsample uniformly first "
+                                    "(fit_scale does with max_points)")
         order = np.argsort(x)
         _k.order_ties_by(order, x[order], y, False)
         self.xs = np.ascontiguousarray(x[order])
