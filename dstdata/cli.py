@@ -113,6 +113,11 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:
     focal.add_argument("--fov-deg", type=float, help="horizontal field of view in degrees")
     focal.add_argument("--fx", type=float, help="focal length in pixels")
     p.add_argument("--camera-height", type=float, help="camera height above the road, metres")
+    p.add_argument(
+        "--cameras",
+        help="comma-separated subset of the rig's cameras (formats "
+        "with a variable rig, e.g. ddad: CAMERA_01,CAMERA_05)",
+    )
     p.add_argument("--overwrite", action="store_true", help="replace a non-empty --out")
     p.set_defaults(handler=_cmd_synth)
 

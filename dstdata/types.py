@@ -124,7 +124,7 @@ class Intrinsics:
         )
 
     def resized(self, width: int, height: int) -> Intrinsics:
-        """Intrinsics of the image resized to ``width × height`` (see ``camera.resize_intrinsics``)."""
+        """Intrinsics of the image resized to ``width × height`` (``camera.resize_intrinsics``)."""
         from dstdata.camera import resize_intrinsics
 
         return resize_intrinsics(self, width, height)

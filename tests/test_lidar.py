@@ -32,7 +32,9 @@ def test_closest_point_wins_and_bounds() -> None:
 def test_matches_a_per_point_loop(seed: int) -> None:
     rng = np.random.default_rng(seed)
     k = Intrinsics(20.0, 18.0, 7.3, 4.1, 16, 9)
-    pts = np.column_stack([rng.uniform(-8, 8, 300), rng.uniform(-5, 5, 300), rng.uniform(-1, 20, 300)])
+    pts = np.column_stack(
+        [rng.uniform(-8, 8, 300), rng.uniform(-5, 5, 300), rng.uniform(-1, 20, 300)]
+    )
     ref = np.zeros((9, 16), np.float32)
     for x, y, z in pts:
         if z <= 1e-3:

@@ -7,6 +7,7 @@ format's writer (:mod:`dstdata.synth.writers`).
 
 from __future__ import annotations
 
+import inspect
 import logging
 import shutil
 from collections.abc import Callable
@@ -28,7 +29,8 @@ log = logging.getLogger(__name__)
 class SynthConfig:
     """What to synthesize: ``frames`` per sequence, ``sequences`` drives, ``seed``;
     ``size`` ``(W, H)``, ``fov_deg`` (horizontal) or ``fx`` and ``camera_height_m`` override
-    the format's native rig."""
+    the format's native rig; ``cameras`` picks a subset of its cameras (default: the writer's
+    ``DEFAULT_CAMERAS`` if it names some, else all)."""
 
     frames: int = 20
     sequences: int = 1
@@ -37,6 +39,10 @@ class SynthConfig:
     fov_deg: float | None = None
     fx: float | None = None
     camera_height_m: float | None = None
+    cameras: tuple[str, ...] | None = None
+    #: First timestamp (µs since the Unix epoch): 2011-09-26 13:00 UTC, a KITTI-like date, so
+    #: date-named layouts (KITTI's ``<date>/`` folders) look like the real ones.
+    start_time_us: int = 1_317_042_000_000_000
 
     def __post_init__(self) -> None:
         if self.frames < 1 or self.sequences < 1:
@@ -51,15 +57,21 @@ def record(
     """Record ``config.sequences`` drives through the native rig of format ``fmt``.
 
     Sequence ``s`` drives through its own world, seeded ``seed·1000 + s``; its timestamps start
-    at ``s·10⁸`` µs so that sequences never overlap in time.
+    at ``start_time_us + s·10⁸`` µs so that sequences never overlap in time.
     """
     writer = get_writer(fmt)
-    rig = writer.rig(
-        size=config.size,
-        fov_deg=config.fov_deg,
-        fx=config.fx,
-        camera_height_m=config.camera_height_m,
-    )
+    overrides: dict[str, object] = {
+        "size": config.size,
+        "fov_deg": config.fov_deg,
+        "fx": config.fx,
+        "camera_height_m": config.camera_height_m,
+    }
+    cameras = config.cameras or getattr(writer, "DEFAULT_CAMERAS", None)
+    if cameras is not None:
+        if "cameras" not in inspect.signature(writer.rig).parameters:
+            raise UsageError(f"the {fmt} rig has a fixed set of cameras; drop --cameras")
+        overrides["cameras"] = tuple(cameras)
+    rig = writer.rig(**overrides)
     recordings = []
     for s in range(config.sequences):
         world_seed = config.seed * 1000 + s
@@ -74,7 +86,7 @@ def record(
                 fps=rig.fps,
                 speed_mps=rig.speed_mps,
                 camera_height_m=rig.camera_height_m,
-                start_timestamp_us=s * 100_000_000,
+                start_timestamp_us=config.start_time_us + s * 100_000_000,
                 progress=None if progress is None else (lambda _k: progress(1)),
             )
         )

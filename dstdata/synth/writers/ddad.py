@@ -95,6 +95,12 @@ def _mount(x_m: float, y_m: float, z_m: float, yaw_deg: float) -> Pose:
     return Pose.from_rt(rz @ _VEHICLE_R_CAMERA0, [x_m, y_m, z_m])
 
 
+#: Cameras ``dstdata synth --format ddad`` renders unless ``--cameras`` names others: the
+#: front camera only, since each 1936×1216 render costs about a second and all six would put
+#: a 20-frame drive past a minute.  ``rig(cameras=CAMERA_NAMES)`` gives the full rig.
+DEFAULT_CAMERAS: tuple[str, ...] = ("CAMERA_01",)
+
+
 def rig(
     *,
     size: tuple[int, int] | None = None,
