@@ -11,7 +11,7 @@ depend on the repetition), then times, on ``image_02``:
   any reader pays;
 * **ingest**: ``dstdata.ingest.ingest`` of the same frames through ``KittiSource`` into a fresh
   store (calibration, projection + z-buffer, poses, checksums, Zarr shards, table), for each
-  ``--workers`` count.
+  ``--workers`` count (``workers > 1`` includes starting the spawn pool, ~1–2 s).
 
 Prints frames/s for each and the ratio ingest/decode.  The figures go into the "KITTI ingest"
 section of ``docs/benchmarks.md``.
@@ -92,6 +92,10 @@ def main() -> None:
         build_tree(work / "raw", args.frames, min(args.unique, args.frames))
         print(f"tree: {args.frames} frames at 1242x375 written in {time.perf_counter() - t0:.1f} s")
         n = args.frames
+        # one untimed frame first: the store's one-time imports (pyarrow, pandas) are not
+        # charged to the first timed row
+        ingest(KittiSource(work / "raw", SourceOptions()), create_store(work / "warm"), "kitti",
+               limit=1)
         for depth in ("velodyne", "annotated"):
             source = KittiSource(work / "raw", SourceOptions(depth=depth))
             if len(source.plan()) != n:
