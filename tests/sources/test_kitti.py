@@ -27,7 +27,7 @@ from dstdata.errors import (
 from dstdata.ingest import ingest
 from dstdata.sources import SourceOptions, open_source
 from dstdata.sources.kitti import CAMERA_HEIGHT_M, KittiSource
-from dstdata.store import Store, open_store
+from dstdata.store import Store, create_store, open_store
 from dstdata.synth.drive import record_drive
 from dstdata.synth.recording import Recording
 from dstdata.synth.world import World
@@ -458,6 +458,18 @@ def test_split_line_escaping_the_root(tree: Tree, tmp_path: Path, store: Store) 
     assert [x["error"] for x in res.skipped] == ["PathEscapeError"]
 
 
+def test_bad_timestamp_line(damaged: Path, store: Store) -> None:
+    stamps = damaged / A / TEST / "image_02" / "timestamps.txt"
+    lines = stamps.read_text().splitlines()
+    lines[3] = "2011-09-26 25:61"
+    stamps.write_text("\n".join(lines) + "\n")
+    with pytest.raises(CorruptFileError) as e:
+        load(damaged, TEST, 3)
+    assert f"{stamps} (frame kitti/{TEST}/0000000003, field timestamp): line 4" in str(e.value)
+    res = _ingest_skip(damaged, store)
+    assert [x["frame"] for x in res.skipped] == [f"kitti/{TEST}/0000000003"]
+
+
 def test_raise_keeps_what_was_written_and_rerun_resumes(damaged: Path, store: Store) -> None:
     scan = damaged / A / TEST / "velodyne_points" / "data" / "0000000005.bin"
     good = scan.read_bytes()
@@ -501,3 +513,28 @@ def test_sigkill_and_rerun_equals_uninterrupted(tree: Tree, tmp_path: Path) -> N
     for i in range(len(a)):
         for name in ("image", "depth"):
             np.testing.assert_array_equal(a.read(name, i), b.read(name, i))
+
+
+def test_cli_ingest(tree: Tree, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from dstdata.cli import main
+
+    url = str(tmp_path / "cli-store")
+    assert main(["ingest", "kitti", str(tree.root), "--store", url, "--split", "eigen",
+                 "--camera", "r"]) == 0
+    d = open_store(url).domain("kitti")
+    assert len(d) == N_A
+    assert set(d.frames.column("camera").to_pylist()) == {"image_03"}
+    assert validate_store(url) == []
+
+
+def test_synthesize_output_ingests_and_validates(tmp_path: Path) -> None:
+    """What ``dstdata synth kitti`` writes today, straight into ``dstdata ingest kitti``."""
+    from dstdata.synth import SynthConfig, synthesize
+
+    synthesize("kitti", tmp_path / "raw", SynthConfig(frames=3, sequences=1, size=(96, 32)))
+    store = create_store(tmp_path / "store")
+    res = ingest(open_source("kitti", tmp_path / "raw", SourceOptions(camera="both")), store,
+                 "kitti")
+    assert res.frames == 6
+    assert validate_store(store.url) == []
+
