@@ -182,6 +182,7 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
         camera=args.camera,
         split=args.split,
         split_file=Path(args.split_file) if args.split_file else None,
+        depth=args.depth,
     )
     source = open_source(args.dataset, args.root, options)
     store = create_store(args.store)

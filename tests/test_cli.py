@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import pytest
 
@@ -34,3 +35,15 @@ def test_library_errors_print_type_and_message(tmp_path: object,
     assert main(["info", str(tmp_path)]) == 1
     err = capsys.readouterr().err
     assert err.startswith("StoreError: ") and "no dst store here" in err
+
+
+@pytest.mark.parametrize("depth", ["velodyne", "annotated"])
+def test_ingest_passes_the_depth_choice_to_the_reader(tmp_path: Path, depth: str) -> None:
+    from dstdata.store import open_store
+    from dstdata.synth import SynthConfig, synthesize
+
+    root = tmp_path / "kitti"
+    synthesize("kitti", root, SynthConfig(frames=3, size=(96, 32)))
+    store = tmp_path / "s"
+    assert main(["ingest", "kitti", str(root), "--store", str(store), "--depth", depth]) == 0
+    assert open_store(store).domain("kitti").attrs["depth_source"] == depth
