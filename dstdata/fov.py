@@ -83,16 +83,18 @@ def frame_affine(
     return a, result
 
 
-def _source_coords(a: NDArray[np.float64], width: int, height: int
-                   ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _source_coords(
+    a: NDArray[np.float64], width: int, height: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Source x for each canvas column and source y for each canvas row (inverse map)."""
     xs = (np.arange(width) - a[0, 2]) / a[0, 0]
     ys = (np.arange(height) - a[1, 2]) / a[1, 1]
     return xs, ys
 
 
-def valid_mask(a: NDArray[np.float64], src: tuple[int, int], dst: tuple[int, int]
-               ) -> NDArray[np.uint8]:
+def valid_mask(
+    a: NDArray[np.float64], src: tuple[int, int], dst: tuple[int, int]
+) -> NDArray[np.uint8]:
     """``(H_dst, W_dst)`` uint8: 1 where the canvas pixel centre maps inside the source image
     ``src = (W, H)`` (its extent ``[-0.5, W-0.5]``), 0 in padding."""
     xs, ys = _source_coords(a, *dst)
@@ -101,8 +103,9 @@ def valid_mask(a: NDArray[np.float64], src: tuple[int, int], dst: tuple[int, int
     return (vy[:, None] & vx[None, :]).astype(np.uint8)
 
 
-def _warp_rgb(image: NDArray[Any], a: NDArray[np.float64], dst: tuple[int, int]
-              ) -> NDArray[np.uint8]:
+def _warp_rgb(
+    image: NDArray[Any], a: NDArray[np.float64], dst: tuple[int, int]
+) -> NDArray[np.uint8]:
     shrink = 1.0 / min(a[0, 0], a[1, 1])
     if shrink > AREA_SHRINK:
         # area-average down to ~2× the target density, then compose the remaining affine
@@ -112,27 +115,35 @@ def _warp_rgb(image: NDArray[Any], a: NDArray[np.float64], dst: tuple[int, int]
         image = cv2.resize(image, (w2, h2), interpolation=cv2.INTER_AREA)
         sx, sy = w2 / w, h2 / h
         # source px u maps to resized px sx(u + 0.5) − 0.5; invert that into ``a``
-        a = np.array([[a[0, 0] / sx, 0.0, a[0, 2] + a[0, 0] * (0.5 / sx - 0.5)],
-                      [0.0, a[1, 1] / sy, a[1, 2] + a[1, 1] * (0.5 / sy - 0.5)]])
+        a = np.array(
+            [
+                [a[0, 0] / sx, 0.0, a[0, 2] + a[0, 0] * (0.5 / sx - 0.5)],
+                [0.0, a[1, 1] / sy, a[1, 2] + a[1, 1] * (0.5 / sy - 0.5)],
+            ]
+        )
     out = cv2.warpAffine(image, a, dst, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
     return np.asarray(out, dtype=np.uint8)
 
 
-def _nearest(plane: NDArray[Any], a: NDArray[np.float64], dst: tuple[int, int],
-             valid: NDArray[np.uint8], fill: int | float) -> NDArray[Any]:
+def _nearest(
+    plane: NDArray[Any], a: NDArray[np.float64], dst: tuple[int, int], fill: int | float
+) -> NDArray[Any]:
     """Nearest sampling: each canvas pixel takes the source pixel whose centre is nearest
-    to its inverse-mapped position (``floor(x + 0.5)``); padding gets ``fill``."""
+    to its inverse-mapped position (``floor(x + 0.5)``); padding gets ``fill``.  The map is
+    separable, so rows and columns are gathered one axis at a time."""
     xs, ys = _source_coords(a, *dst)
     h, w = plane.shape[:2]
     ix = np.clip(np.floor(xs + 0.5).astype(np.int64), 0, w - 1)
     iy = np.clip(np.floor(ys + 0.5).astype(np.int64), 0, h - 1)
-    out = plane[iy[:, None], ix[None, :]]
-    out[valid == 0] = fill
+    out = plane.take(iy, axis=0).take(ix, axis=1)
+    out[~((ys >= -0.5) & (ys <= h - 0.5))] = fill
+    out[:, ~((xs >= -0.5) & (xs <= w - 0.5))] = fill
     return out
 
 
-def _rerasterize(depth: NDArray[np.float32], a: NDArray[np.float64], dst: tuple[int, int]
-                 ) -> NDArray[np.float32]:
+def _rerasterize(
+    depth: NDArray[np.float32], a: NDArray[np.float64], dst: tuple[int, int]
+) -> NDArray[np.float32]:
     """Move every valid depth pixel to its canvas position; closest point wins."""
     v, u = np.nonzero(depth)
     z = depth[v, u]
@@ -161,16 +172,19 @@ def adjust_frame(frame: Frame, canvas: Intrinsics, *, method: str = "fov") -> Ad
     valid = valid_mask(a, (k.width, k.height), dst)
     depth = None
     if frame.depth is not None:
-        depth = (_rerasterize(frame.depth, a, dst) if frame.depth_kind == "lidar"
-                 else _nearest(frame.depth, a, dst, valid, 0.0))
+        depth = (
+            _rerasterize(frame.depth, a, dst)
+            if frame.depth_kind == "lidar"
+            else _nearest(frame.depth, a, dst, 0.0)
+        )
     adjusted = replace(
         frame,
         image=_warp_rgb(frame.image, a, dst),
         intrinsics=k_out,
         depth=depth,
-        semantic=None if frame.semantic is None else _nearest(frame.semantic, a, dst, valid, 255),
-        instance=None if frame.instance is None else _nearest(frame.instance, a, dst, valid, 0),
-        motion=None if frame.motion is None else _nearest(frame.motion, a, dst, valid, 0),
+        semantic=None if frame.semantic is None else _nearest(frame.semantic, a, dst, 255),
+        instance=None if frame.instance is None else _nearest(frame.instance, a, dst, 0),
+        motion=None if frame.motion is None else _nearest(frame.motion, a, dst, 0),
         extra={**frame.extra, "valid": valid},
     )
     return Adjusted(adjusted, valid, a)

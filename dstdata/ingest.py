@@ -156,6 +156,7 @@ def _decoded(
                         raise res
                     log.warning("skipping %s: %s", refs[i].name, res)
                     skipped.append({"frame": f"{source.name}/{refs[i].name}",
+                                    "camera": refs[i].camera,
                                     "error": type(res).__name__, "message": str(res)})
                     yield i, None
                 else:

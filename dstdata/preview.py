@@ -104,8 +104,10 @@ def save_preview(domain: Domain, index: int, out: str | Path) -> list[str]:
         cv2.putText(cell, name, (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255, 255), 1)
         cell[label:] = p
         cells.append(cell)
-    if len(cells) % 2:
-        cells.append(np.zeros_like(cells[0]))
+    if len(cells) % 2:  # an opaque grey filler, so it is not mistaken for a white panel
+        filler = np.zeros_like(cells[0])
+        filler[..., :3], filler[..., 3] = 64, 255
+        cells.append(filler)
     rows = [np.hstack(cells[i : i + 2]) for i in range(0, len(cells), 2)]
     grid = np.vstack(rows)
     row = domain.row(index)
