@@ -48,9 +48,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dstdata.camera import focal_from_fov, resize_intrinsics
-from dstdata.errors import PoseError, ShapeError, UsageError
+from dstdata.errors import UsageError
 from dstdata.synth.recording import CameraSpec, LidarSpec, Recording
 from dstdata.synth.writers import RigPreset
+from dstdata.synth.writers._checks import check_recording
 from dstdata.types import Intrinsics, Pose
 
 __all__ = ["CAMERA_NAMES", "DATASET_JSON", "LIDAR_NAME", "rig", "write"]
@@ -190,59 +191,8 @@ def _sha1(data: bytes | str) -> str:
     return hashlib.sha1(data.encode() if isinstance(data, str) else data).hexdigest()
 
 
-def _check_pose(a: Pose, b: Pose, what: str) -> None:
-    err = float(np.abs(a.matrix - b.matrix).max())
-    if err > 1e-9:
-        raise PoseError(
-            f"{what}: the recording's poses disagree by {err:.3g} (expected equal); "
-            "world_T_sensor must equal world_T_vehicle · vehicle_T_sensor"
-        )
-
-
 def _check_recording(rec: Recording) -> None:
-    names = [c.name for c in rec.cameras]
-    if not names:
-        raise UsageError(f"recording {rec.name!r} has no camera; DDAD needs at least CAMERA_01")
-    bad = [n for n in names if not _NAME_RE.fullmatch(n) or n == LIDAR_NAME]
-    if bad or len(set(names)) != len(names):
-        raise UsageError(
-            f"recording {rec.name!r}: camera names {names} must be unique "
-            f"[A-Za-z0-9_]+ names other than {LIDAR_NAME!r}"
-        )
-    if not rec.frames:
-        raise UsageError(f"recording {rec.name!r} has no frames")
-    for f in rec.frames:
-        where = f"recording {rec.name!r} frame {f.index}"
-        missing = sorted(set(names) - set(f.cameras))
-        if missing:
-            raise UsageError(f"{where} lacks renders of {missing}")
-        for spec in rec.cameras:
-            r = f.cameras[spec.name]
-            shape = (spec.intrinsics.height, spec.intrinsics.width, 3)
-            if r.image.shape != shape or r.image.dtype != np.uint8:
-                raise ShapeError(
-                    f"{where} {spec.name}: image {r.image.shape} {r.image.dtype}, "
-                    f"expected {shape} uint8 RGB",
-                    actual=r.image.shape,
-                    expected=shape,
-                )
-            _check_pose(
-                r.world_T_camera,
-                f.world_T_vehicle_camera_time @ spec.vehicle_T_camera,
-                f"{where} {spec.name}",
-            )
-        _check_pose(
-            f.lidar.world_T_lidar,
-            f.world_T_vehicle_lidar_time @ rec.lidar.vehicle_T_lidar,
-            f"{where} LiDAR",
-        )
-        pts = f.lidar.points
-        if pts.ndim != 2 or pts.shape[1] != 4:
-            raise ShapeError(
-                f"{where}: LiDAR points {pts.shape}, expected (N, 4) x, y, z, intensity",
-                actual=pts.shape,
-                expected="(N, 4)",
-            )
+    check_recording(rec, dataset="DDAD", lidar_name=LIDAR_NAME, name_pattern=_NAME_RE)
 
 
 def _calibration(rec: Recording) -> dict[str, Any]:

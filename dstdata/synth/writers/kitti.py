@@ -67,10 +67,10 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from dstdata.camera import focal_from_fov
-from dstdata.errors import IntrinsicsError, UsageError
+from dstdata.errors import UsageError
 from dstdata.synth.recording import CameraSpec, LidarSpec, RecordedFrame, Recording
 from dstdata.synth.writers import RigPreset
+from dstdata.synth.writers._checks import rig_overrides
 
 __all__ = [
     "CAMERAS",
@@ -221,27 +221,11 @@ def rig(
     unless ``fov_deg`` (degrees) or ``fx`` (px) is given); ``camera_height_m`` (metres) moves
     the whole rig up or down.  Raises :class:`UsageError` for impossible overrides.
     """
-    w, h = _NATIVE_SIZE if size is None else size
-    if int(w) != w or int(h) != h or w <= 0 or h <= 0:
-        raise UsageError(f"KITTI rig size={size!r}, expected positive integer pixels (W, H)")
-    w, h = int(w), int(h)
-    if fov_deg is not None and fx is not None:
-        raise UsageError(f"KITTI rig: give fov_deg={fov_deg!r} or fx={fx!r}, not both")
+    w, h, f, height = rig_overrides(
+        "KITTI", size=size, fov_deg=fov_deg, fx=fx, camera_height_m=camera_height_m,
+        native_size=_NATIVE_SIZE, native_fx=_FX, native_height_m=_CAMERA_HEIGHT_M,
+    )
     sx, sy = w / _NATIVE_SIZE[0], h / _NATIVE_SIZE[1]
-    if fx is not None:
-        if not (math.isfinite(fx) and fx > 0):
-            raise UsageError(f"KITTI rig fx={fx!r} px, expected a finite focal > 0")
-        f = float(fx)
-    elif fov_deg is not None:
-        try:
-            f = focal_from_fov(fov_deg, w)
-        except IntrinsicsError as e:
-            raise UsageError(f"KITTI rig fov_deg={fov_deg!r}: {e}") from None
-    else:
-        f = _FX * sx
-    height = _CAMERA_HEIGHT_M if camera_height_m is None else float(camera_height_m)
-    if not (math.isfinite(height) and height > 0):
-        raise UsageError(f"KITTI rig camera_height_m={camera_height_m!r}, expected metres > 0")
 
     from dstdata.types import Intrinsics, Pose
 

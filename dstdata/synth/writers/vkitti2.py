@@ -38,7 +38,6 @@ Scene20`` — the real scene names, in order — then ``Scene21, Scene22, …``;
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -48,10 +47,10 @@ from numpy.typing import NDArray
 from PIL import Image
 from scipy import ndimage
 
-from dstdata.camera import focal_from_fov
-from dstdata.errors import IntrinsicsError, UsageError
+from dstdata.errors import UsageError
 from dstdata.synth.recording import CameraSpec, LidarSpec, Recording
 from dstdata.synth.writers import RigPreset
+from dstdata.synth.writers._checks import rig_overrides
 from dstdata.types import Intrinsics, Pose
 
 __all__ = [
@@ -155,26 +154,10 @@ def rig(
     16-beam placeholder (a Recording needs one; the writer ignores it).  Raises
     :class:`UsageError` for impossible overrides.
     """
-    w, h = _NATIVE_SIZE if size is None else size
-    if int(w) != w or int(h) != h or w <= 0 or h <= 0:
-        raise UsageError(f"vKITTI2 rig size={size!r}, expected positive integer pixels (W, H)")
-    w, h = int(w), int(h)
-    if fov_deg is not None and fx is not None:
-        raise UsageError(f"vKITTI2 rig: give fov_deg={fov_deg!r} or fx={fx!r}, not both")
-    if fx is not None:
-        if not (math.isfinite(fx) and fx > 0):
-            raise UsageError(f"vKITTI2 rig fx={fx!r} px, expected a finite focal > 0")
-        f = float(fx)
-    elif fov_deg is not None:
-        try:
-            f = focal_from_fov(fov_deg, w)
-        except IntrinsicsError as e:
-            raise UsageError(f"vKITTI2 rig fov_deg={fov_deg!r}: {e}") from None
-    else:
-        f = _FX * w / _NATIVE_SIZE[0]
-    height = _CAMERA_HEIGHT_M if camera_height_m is None else float(camera_height_m)
-    if not (math.isfinite(height) and height > 0):
-        raise UsageError(f"vKITTI2 rig camera_height_m={camera_height_m!r}, expected metres > 0")
+    w, h, f, height = rig_overrides(
+        "vKITTI2", size=size, fov_deg=fov_deg, fx=fx, camera_height_m=camera_height_m,
+        native_size=_NATIVE_SIZE, native_fx=_FX, native_height_m=_CAMERA_HEIGHT_M,
+    )
     if size is None:
         cx, cy = _CX, _CY
     else:
