@@ -9,10 +9,11 @@ from typing import Any
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+from PIL import Image
 
 from dstdata.errors import CorruptFileError, MissingFileError, PathEscapeError
 
-__all__ = ["read_png_uint16", "read_rgb", "resolve_inside", "where"]
+__all__ = ["image_size", "read_png_uint16", "read_rgb", "resolve_inside", "where"]
 
 
 def where(path: Path | str, frame: str | None = None, field: str | None = None) -> str:
@@ -82,3 +83,13 @@ def read_png_uint16(path: Path, *, frame: str | None = None, field: str = "depth
         )
     out: NDArray[np.uint16] = img
     return out
+
+
+def image_size(path: Path) -> tuple[int, int] | None:
+    """``(W, H)`` of an image read from its header (no decode), or None if unreadable."""
+    try:
+        with Image.open(path) as img:
+            w, h = img.size
+    except (OSError, SyntaxError, ValueError):
+        return None
+    return (int(w), int(h)) if w > 0 and h > 0 else None

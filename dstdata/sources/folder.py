@@ -45,7 +45,6 @@ import jsonschema
 import numpy as np
 import yaml
 from numpy.typing import NDArray
-from PIL import Image
 
 from dstdata import errors
 from dstdata.errors import (
@@ -57,7 +56,7 @@ from dstdata.errors import (
     SourceError,
     UsageError,
 )
-from dstdata.sources._common import read_png_uint16, read_rgb, resolve_inside, where
+from dstdata.sources._common import image_size, read_png_uint16, read_rgb, resolve_inside, where
 from dstdata.sources.base import FrameRef, SourceOptions
 from dstdata.store.schema import schemas_dir
 from dstdata.types import Frame, Intrinsics
@@ -384,7 +383,7 @@ class FolderSource:
         cf = self.camera_file
         size = (1, 1)
         if files:
-            size = _image_size(self.root / seq / files[0]) or size
+            size = image_size(self.root / seq / files[0]) or size
         if k_rec is not None:
             size = (int(k_rec[1]["width"]), int(k_rec[1]["height"]))
         if not files:
@@ -525,12 +524,3 @@ class FolderSource:
 
 def _is_image(p: Path) -> bool:
     return p.suffix.lower() in IMAGE_SUFFIXES and (p.is_file() or p.is_symlink())
-
-
-def _image_size(path: Path) -> tuple[int, int] | None:
-    try:
-        with Image.open(path) as img:
-            w, h = img.size
-    except (OSError, SyntaxError, ValueError):
-        return None
-    return int(w), int(h)

@@ -39,7 +39,6 @@ import calendar
 import logging
 import math
 import re
-import struct
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -57,7 +56,7 @@ from dstdata.errors import (
     UsageError,
 )
 from dstdata.lidar import rasterize_depth
-from dstdata.sources._common import read_png_uint16, read_rgb, resolve_inside, where
+from dstdata.sources._common import image_size, read_png_uint16, read_rgb, resolve_inside, where
 from dstdata.sources.base import FrameRef, SourceOptions
 from dstdata.types import Frame, Intrinsics, Pose
 
@@ -303,19 +302,6 @@ def _timestamps(path: Path) -> list[int | None]:
     return out
 
 
-def _png_size(path: Path) -> tuple[int, int] | None:
-    """``(W, H)`` from a PNG's IHDR without decoding, or None."""
-    try:
-        with path.open("rb") as f:
-            head = f.read(24)
-    except OSError:
-        return None
-    if len(head) < 24 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
-        return None
-    w, h = struct.unpack(">II", head[16:24])
-    return (int(w), int(h)) if w > 0 and h > 0 else None
-
-
 # ----------------------------------------------------------------------------------- plan
 
 
@@ -517,7 +503,7 @@ class KittiSource:
         try:
             return self._calib(date, camera, None).intrinsics.size
         except (SourceError, errors.InvalidValueError):
-            return (image is not None and _png_size(image)) or (1, 1)
+            return (image is not None and image_size(image)) or (1, 1)
 
     def _cached(self, key: Any, make: Any) -> Any:
         if key not in self._cache:

@@ -63,7 +63,7 @@ from dstdata.errors import (
     MissingFileError,
     UsageError,
 )
-from dstdata.sources._common import read_png_uint16, read_rgb, resolve_inside, where
+from dstdata.sources._common import image_size, read_png_uint16, read_rgb, resolve_inside, where
 from dstdata.sources.base import FrameRef, SourceOptions
 from dstdata.types import Frame, Intrinsics, Pose
 
@@ -353,16 +353,6 @@ def find_layout(root: Path) -> Layout:
     return Layout(roots)
 
 
-def _png_size(path: Path) -> tuple[int, int] | None:
-    """``(W, H)`` of an image, read from its header (no decode), or None."""
-    try:
-        with Image.open(path) as img:
-            w, h = img.size
-    except (OSError, SyntaxError, ValueError):
-        return None
-    return int(w), int(h)
-
-
 # ------------------------------------------------------------------------------ source
 
 
@@ -469,9 +459,9 @@ class VKitti2Source:
         """The sequence's image size: the first RGB (else depth PNG) header that reads, so a
         damaged frame is reported when it is loaded, not while planning."""
         for _, digits, rgb_name in frames:
-            size = _png_size(self._base("rgb") / seq / "frames" / "rgb" / cam / rgb_name)
+            size = image_size(self._base("rgb") / seq / "frames" / "rgb" / cam / rgb_name)
             if size is None and self.layout.roots["depth"] is not None:
-                size = _png_size(self._base("depth") / seq / "frames" / "depth" / cam
+                size = image_size(self._base("depth") / seq / "frames" / "depth" / cam
                                  / f"depth_{digits}.png")
             if size is not None:
                 return size
