@@ -92,3 +92,21 @@ def test_cli_adjust_and_show(two_domains: Store, tmp_path: Path,
     assert img.shape[2] == 4  # RGBA: invalid depth is transparent
     assert img.shape[1] == 2 * 80
     assert (img[..., 3] == 0).any()
+
+
+def test_an_interrupted_adjust_resumes_from_its_shards(two_domains: Store) -> None:
+    from dstdata.adjust import _spec, _write_shard
+
+    canvas = canvas_from_domain(two_domains.domain("tgt"), 80, 48)
+    src = two_domains.domain("src")
+    spec = _spec(src, list(range(8)), canvas, "fov", "tgt")
+    writer = two_domains.domain_writer("r", spec)
+    # what a killed run left behind: shard 1 written, nothing committed
+    _write_shard((two_domains.url, "src", "r", spec, 1, [3, 4, 5], canvas, "fov"))
+    assert writer.pending_shards() == [0, 2]
+    res = adjust_domain(two_domains, "src", "r", canvas, target="tgt")
+    assert res.written == 2
+    fresh = adjust_domain(two_domains, "src", "fresh", canvas, target="tgt")
+    assert fresh.written == 3
+    assert two_domains.domain("r").frames.column("checksum").equals(
+        two_domains.domain("fresh").frames.column("checksum"))

@@ -53,6 +53,11 @@ def _compare(adj: Frame, valid: np.ndarray, direct: Frame) -> dict[str, float]:
             "psnr_db": psnr, "pixels": int(both.sum())}
 
 
+def _fmt(m: dict[str, float]) -> str:
+    return (f"median |Δd|/d {100 * m['median_rel']:.2f} %, within 2 % "
+            f"{100 * m['within_2pct']:.1f} %, RGB PSNR {m['psnr_db']:.1f} dB, {m['pixels']} px")
+
+
 @pytest.fixture(scope="module")
 def scene() -> tuple[Frame, Frame]:
     world = World.generate(7)
@@ -74,14 +79,16 @@ def test_fronto_parallel_wall_is_exact() -> None:
 
 
 @pytest.mark.parametrize("kind", ["dense", "sparse"])
-def test_adjusted_matches_direct_render(scene: tuple[Frame, Frame], kind: str) -> None:
+def test_adjusted_matches_direct_render(scene: tuple[Frame, Frame], kind: str,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
     src, direct = scene
     if kind == "sparse":
         src = _sparse(src)
     adj = adjust_frame(src, DDAD)
     assert adj.frame.intrinsics == DDAD
     m = _compare(adj.frame, adj.valid, direct)
-    print(f"fov/{kind}: {m}")
+    with capsys.disabled():
+        print(f"\n  fov/{kind}: {_fmt(m)}")
     assert m["pixels"] > 5000
     assert m["median_rel"] < 0.005
     assert m["within_2pct"] > 0.99
@@ -89,10 +96,12 @@ def test_adjusted_matches_direct_render(scene: tuple[Frame, Frame], kind: str) -
 
 
 @pytest.mark.parametrize("method", ["naive-crop", "naive-resize"])
-def test_naive_methods_fail_the_check(scene: tuple[Frame, Frame], method: str) -> None:
+def test_naive_methods_fail_the_check(scene: tuple[Frame, Frame], method: str,
+                                      capsys: pytest.CaptureFixture[str]) -> None:
     src, direct = scene
     adj = adjust_frame(src, DDAD, method=method)
     m = _compare(adj.frame, adj.valid, direct)
-    print(f"{method}: {m}")
+    with capsys.disabled():
+        print(f"\n  {method} (expected to fail the check): {_fmt(m)}")
     assert m["median_rel"] > 0.05 or m["within_2pct"] < 0.5
     assert m["psnr_db"] < 30.0
