@@ -301,7 +301,8 @@ def _cmd_show(args: argparse.Namespace) -> int:
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo",
-        help="the main job on the embedded synthetic world: drive, store, validate, summarize",
+        help="the main job on the synthetic world: KITTI and DDAD layouts, ingest, "
+        "adjust KITTI onto the DDAD camera, validate, summarize",
     )
     p.add_argument("--out", default="demo-store", help="store to write (default demo-store)")
     p.add_argument("--frames", type=int, default=12, help="frames per sequence (default 12)")
@@ -314,18 +315,21 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from dstdata.demo import run_demo
     from dstdata.info import format_table
 
-    rows, findings = run_demo(
+    rows, findings, preview = run_demo(
         args.out,
         frames=args.frames,
         seed=args.seed,
         overwrite=args.overwrite,
-        progress=_progress(2 * args.frames, "demo: rendering"),
+        progress=_progress(3 * args.frames, "demo: rendering"),
     )
     print(format_table(rows))
     for f in findings:
         print(f)
     errors = sum(f.severity == "error" for f in findings)
-    print(f"validate: {'OK' if not errors else 'FAILED'} ({errors} error(s)); store at {args.out}")
+    print(
+        f"validate: {'OK' if not errors else 'FAILED'} ({errors} error(s)); store at "
+        f"{args.out}; preview {preview}"
+    )
     return 1 if errors else 0
 
 
