@@ -186,7 +186,8 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
     )
     source = open_source(args.dataset, args.root, options)
     store = create_store(args.store)
-    planned = len(source.plan()) if args.limit is None else args.limit
+    refs = source.plan()
+    planned = len(refs) if args.limit is None else min(args.limit, len(refs))
     res = ingest(
         source,
         store,
@@ -197,6 +198,7 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         shard_frames=args.shard_frames,
         progress=_progress(planned, f"ingest {args.dataset}"),
+        refs=refs,
     )
     if res.unchanged:
         print(

@@ -76,13 +76,17 @@ def ingest(
     overwrite: bool = False,
     shard_frames: int = 16,
     progress: Callable[[int], None] | None = None,
+    refs: Sequence[FrameRef] | None = None,
 ) -> IngestResult:
-    """Ingest every planned frame of ``source`` into domain ``domain`` of ``store``."""
+    """Ingest every planned frame of ``source`` into domain ``domain`` of ``store``.
+
+    ``refs`` is ``source.plan()`` when the caller already has it (planning reads the
+    dataset's indexes, so it is done once)."""
     if on_error not in ON_ERROR:
         raise UsageError(f"on_error={on_error!r}, expected one of {ON_ERROR}")
     if workers < 1:
         raise UsageError(f"workers={workers}, expected ≥ 1")
-    refs = source.plan()
+    refs = list(source.plan() if refs is None else refs)
     if limit is not None:
         refs = refs[:limit]
     if not refs:
