@@ -376,40 +376,36 @@ def _check_canvas_k(ctx: _Ctx, d: Domain, c: dict[str, np.ndarray]) -> None:
 
 
 def _check_neighbours(ctx: _Ctx, c: dict[str, np.ndarray]) -> None:
+    """prev/next: in range, same sequence and camera, time moving the right way, reciprocal.
+    Vectorised; only the frames that fail are looked at one by one."""
     n = len(c["index"])
     seq, cam, ts = c["sequence"], c["camera"], c["timestamp_us"]
-    for name, nb, later in (("prev", c["prev"], False), ("next", c["next"], True)):
-        for i in range(n):
-            j = int(nb[i])
-            if j == -1:
-                continue
-            if not 0 <= j < n:
-                ctx.add("neighbours", i, name, j, f"-1 or an index in [0, {n})")
-            elif seq[j] != seq[i] or cam[j] != cam[i]:
-                ctx.add(
-                    "neighbours",
-                    i,
-                    name,
-                    j,
-                    f"a frame of sequence {seq[i]!r} camera {cam[i]!r}, got {seq[j]!r}/{cam[j]!r}",
+    for name, other, later in (("prev", "next", False), ("next", "prev", True)):
+        nb, back = c[name].astype(np.int64), c[other].astype(np.int64)
+        linked = np.flatnonzero(nb != -1)
+        j = nb[linked]
+        out_of_range = (j < 0) | (j >= n)
+        jj = np.where(out_of_range, 0, j)
+        other_seq = (seq[jj] != seq[linked]) | (cam[jj] != cam[linked])
+        wrong_time = (ts[jj] <= ts[linked]) if later else (ts[jj] >= ts[linked])
+        not_mutual = back[jj] != linked
+        bad = out_of_range | other_seq | wrong_time | not_mutual
+        for k in np.flatnonzero(bad):
+            i, t = int(linked[k]), int(j[k])
+            if out_of_range[k]:
+                want = f"-1 or an index in [0, {n})"
+            elif other_seq[k]:
+                want = (
+                    f"a frame of sequence {seq[i]!r} camera {cam[i]!r}, got {seq[t]!r}/{cam[t]!r}"
                 )
-            elif (ts[j] <= ts[i]) if later else (ts[j] >= ts[i]):
-                ctx.add(
-                    "neighbours",
-                    i,
-                    name,
-                    j,
+            elif wrong_time[k]:
+                want = (
                     f"a {'later' if later else 'earlier'} timestamp than {int(ts[i])} µs, "
-                    f"got {int(ts[j])} µs",
+                    f"got {int(ts[t])} µs"
                 )
-            elif int((c["next"] if name == "prev" else c["prev"])[j]) != i:
-                ctx.add(
-                    "neighbours",
-                    i,
-                    name,
-                    j,
-                    f"a frame whose {'next' if name == 'prev' else 'prev'} is {i}",
-                )
+            else:
+                want = f"a frame whose {other} is {i}"
+            ctx.add("neighbours", i, name, t, want)
 
 
 def _check_planes(
