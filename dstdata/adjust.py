@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from dstdata.camera import resize_intrinsics
-from dstdata.errors import StoreExistsError, UsageError
+from dstdata.errors import UsageError
 from dstdata.fov import METHODS, adjust_frame
 from dstdata.store import Domain, DomainSpec, DomainWriter, Store, open_store
 from dstdata.store.rows import row_intrinsics
@@ -131,12 +131,8 @@ def adjust_domain(
     src = store.domain(source)
     indices = _selected(src, split)
     spec = _spec(src, indices, canvas, method, target)
-    if out in store.domains and not overwrite:
-        if store.domain(out).attrs.get("plan_sha256") == spec.attrs["plan_sha256"]:
-            return AdjustResult(out, len(indices), canvas, 0, unchanged=True)
-        raise StoreExistsError(
-            f"{store.url}: domain {out!r} exists with other content; pass --overwrite to replace it"
-        )
+    if store.holds_plan(out, spec, overwrite=overwrite):
+        return AdjustResult(out, len(indices), canvas, 0, unchanged=True)
     writer = store.domain_writer(out, spec, overwrite=overwrite)
     tasks: list[Any] = [
         (store.url, source, out, spec, k, [indices[i] for i in spec.shard_range(k)], canvas, method)

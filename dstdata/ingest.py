@@ -23,7 +23,7 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from dstdata.errors import DstDataError, SourceError, StoreExistsError, UsageError
+from dstdata.errors import DstDataError, SourceError, UsageError
 from dstdata.sources.base import FrameRef, Source
 from dstdata.store import DomainSpec, Store
 from dstdata.types import Frame
@@ -93,13 +93,10 @@ def ingest(
         raise SourceError(f"{source.root}: no frames found for the {source.name} reader with "
                           "these options (camera/split)")
     spec = plan_spec(source, refs, shard_frames=shard_frames)
-    if domain in store.domains and not overwrite:
+    if store.holds_plan(domain, spec, overwrite=overwrite):
         existing = store.domain(domain)
-        if existing.attrs.get("plan_sha256") == spec.attrs["plan_sha256"]:
-            log.info("domain %s already holds this ingest; nothing to do", domain)
-            return IngestResult(domain, len(existing), _skipped(existing.report()), unchanged=True)
-        raise StoreExistsError(f"{store.url}: domain {domain!r} exists with other content; "
-                               "pass --overwrite to replace it")
+        log.info("domain %s already holds this ingest; nothing to do", domain)
+        return IngestResult(domain, len(existing), _skipped(existing.report()), unchanged=True)
     writer = store.domain_writer(domain, spec, overwrite=overwrite)
     shard, cursor = writer.resume_cursor()
     start = 0 if cursor is None else int(cursor["next_ref"])

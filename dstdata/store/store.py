@@ -125,19 +125,32 @@ class Store:
 
     def domain(self, name: str) -> Domain:
         if name not in self._manifest["domains"]:
-            hint = ""
             if name in self.pending_domains():
                 raise IncompleteStoreError(
                     f"{self.url}: domain {name!r} is being written and was never committed; "
                     "rerun the command that writes it to resume"
                 )
             raise DomainNotFoundError(
-                f"{self.url}: no domain {name!r}; the store has {list(self.domains)}{hint}"
+                f"{self.url}: no domain {name!r}; the store has {list(self.domains)}"
             )
         return Domain(self, name)
 
     def __iter__(self) -> Iterator[Domain]:
         return (self.domain(n) for n in self.domains)
+
+    def holds_plan(self, name: str, spec: DomainSpec, *, overwrite: bool = False) -> bool:
+        """True when domain ``name`` is committed with the same plan as ``spec`` (its
+        ``plan_sha256`` attribute): the write that would make it has nothing to do.  False when
+        it is absent or ``overwrite`` asks to replace it; :class:`StoreExistsError` when it
+        holds other content."""
+        if name not in self.domains or overwrite:
+            return False
+        if self.domain(name).attrs.get("plan_sha256") == spec.attrs.get("plan_sha256"):
+            return True
+        raise StoreExistsError(
+            f"{self.url}: domain {name!r} exists with other content; pass --overwrite to "
+            "replace it"
+        )
 
     def domain_writer(
         self, name: str, spec: DomainSpec, *, overwrite: bool = False
