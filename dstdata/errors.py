@@ -6,7 +6,8 @@
     ├── InvalidValueError (ValueError)         a value outside its allowed range
     │   ├── IntrinsicsError                    focal <= 0, NaN, principal point off the image
     │   ├── PoseError                          not a rigid transform, non-unit quaternion
-    │   └── ShapeError                         an array of the wrong shape or dtype
+    │   ├── ShapeError                         an array of the wrong shape or dtype
+    │   └── WeightsError                       a weights file whose keys/shapes do not fit the net
     ├── SourceError                            a dataset on disk cannot be read as it should
     │   ├── MissingFileError (FileNotFoundError)
     │   ├── CalibrationError                   missing or malformed calibration line/record
@@ -45,6 +46,7 @@ __all__ = [
     "StoreExistsError",
     "UsageError",
     "ValidationError",
+    "WeightsError",
 ]
 
 
@@ -74,6 +76,13 @@ class ShapeError(InvalidValueError):
         super().__init__(message)
         self.actual = actual
         self.expected = expected
+
+
+class WeightsError(InvalidValueError):
+    """A weights file (state dict) whose keys or shapes do not fit the network it is loaded into.
+
+    The message names the file, the offending key(s) and the fix; nothing was loaded.
+    """
 
 
 class SourceError(DstDataError):
