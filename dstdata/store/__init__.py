@@ -1,6 +1,7 @@
 """The store: Zarr v3 arrays and Arrow/Parquet frame tables, written by whole shards."""
 
 from dstdata.store.codecs import DEFAULT_CODECS
+from dstdata.store.layers import LayerWriter, write_layer
 from dstdata.store.layout import ARRAYS
 from dstdata.store.store import MANIFEST, Domain, Store, create_store, open_store
 from dstdata.store.writer import DomainSpec, DomainWriter, spec_for_frames, write_frames
@@ -12,9 +13,11 @@ __all__ = [
     "Domain",
     "DomainSpec",
     "DomainWriter",
+    "LayerWriter",
     "Store",
     "create_store",
     "open_store",
     "spec_for_frames",
     "write_frames",
+    "write_layer",
 ]

@@ -11,7 +11,7 @@ import io
 import json
 import logging
 import os
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from typing import TYPE_CHECKING, Any
 
 import pyarrow as pa
@@ -32,6 +32,7 @@ from dstdata.store.schema import FORMAT_NAME, FORMAT_VERSION, parse_format_versi
 from dstdata.types import Frame, Intrinsics
 
 if TYPE_CHECKING:
+    from dstdata.store.layers import LayerWriter
     from dstdata.store.writer import DomainSpec, DomainWriter
 
 __all__ = ["MANIFEST", "Domain", "Store", "create_store", "open_store"]
@@ -76,7 +77,9 @@ class Store:
         if loc.exists(MANIFEST) and not overwrite:
             return cls.open(url)
         if overwrite:
-            for part in (MANIFEST, "arrays.zarr", "tables", "staging", "reports"):
+            for part in (
+                MANIFEST, "arrays.zarr", "tables", "staging", "reports", "layers", "layer-staging"
+            ):
                 loc.remove(part)
         elif loc.exists("arrays.zarr"):
             raise StoreExistsError(
@@ -105,13 +108,31 @@ class Store:
     def reload(self) -> None:
         self._manifest = json.loads(self.location.read_bytes(MANIFEST))
 
-    def _update_manifest(self, name: str, entry: dict[str, Any] | None) -> None:
+    def _update_manifest(
+        self, name: str, entry: dict[str, Any] | None, *, layer: str | None = None
+    ) -> None:
+        """The one read-modify-write of the manifest: set (or, with ``None``, drop) domain
+        ``name``'s entry, or with ``layer`` that layer's entry under the domain's ``layers``."""
         self.reload()
-        if entry is None:
+        if layer is not None:
+            if name not in self._manifest["domains"]:
+                raise DomainNotFoundError(f"{self.url}: no domain {name!r} (removed meanwhile?)")
+            dom = self._manifest["domains"][name]
+            layers = dom.setdefault("layers", {})
+            if entry is None:
+                layers.pop(layer, None)
+            else:
+                layers[layer] = entry
+            if not layers:
+                del dom["layers"]
+        elif entry is None:
             self._manifest["domains"].pop(name, None)
         else:
             self._manifest["domains"][name] = entry
         self.location.write_atomic(_dumps(self._manifest), MANIFEST)
+
+    def _update_layer(self, domain: str, layer: str, entry: dict[str, Any] | None) -> None:
+        self._update_manifest(domain, entry, layer=layer)
 
     # -- domains -----------------------------------------------------------------------
     @property
@@ -168,6 +189,8 @@ class Store:
         loc.remove("tables", f"{name}.parquet")
         loc.remove("staging", name)
         loc.remove("reports", f"{name}.json")
+        loc.remove("layers", name)
+        loc.remove("layer-staging", name)
 
     def __repr__(self) -> str:
         return f"Store({self.url!r}, domains={list(self.domains)})"
@@ -238,20 +261,21 @@ class Domain:
             raise IndexError(f"domain {self.name!r}: index {index} outside [0, {len(self)})")
 
     def array(self, name: str) -> Any:
-        """The Zarr array ``name`` (opened once per process)."""
+        """The Zarr array ``name``, an array or a layer (opened once per process)."""
         if os.getpid() != self._pid:
             self._arrays, self._pid = {}, os.getpid()
         if name not in self._arrays:
-            if name not in self.entry["arrays"]:
+            if not self.has(name):
                 raise KeyError(
-                    f"domain {self.name!r} has no array {name!r}; it has {list(self.array_names)}"
+                    f"domain {self.name!r} has no array or layer {name!r}; it has arrays "
+                    f"{list(self.array_names)} and layers {list(self.layers)}"
                 )
             group = zarr.open_group(self.store.location.zarr_url(), mode="r")
             self._arrays[name] = group[f"{self.name}/{name}"]
         return self._arrays[name]
 
     def read(self, array_name: str, index: int) -> NDArray[Any]:
-        """Array ``array_name`` at frame ``index``, the whole canvas ``(H, W[, C])``."""
+        """Array or layer ``array_name`` at frame ``index``, the whole canvas ``(H, W[, C])``."""
         self._check_index(index)
         out: NDArray[Any] = self.array(array_name)[index]
         return out
@@ -281,6 +305,52 @@ class Domain:
             source_files=tuple(row["source_files"]),
             extra={"valid": planes["valid"]} if "valid" in planes else {},
         )
+
+    # -- layers (see dstdata.store.layers) ----------------------------------------------
+    @property
+    def layers(self) -> tuple[str, ...]:
+        """Names of the committed layers (``pred/…``, ``seg/…``, ``masks/…``)."""
+        return tuple(sorted(self.entry.get("layers", {})))
+
+    def has(self, name: str) -> bool:
+        """True when ``name`` is an array or a committed layer of this domain."""
+        return name in self.entry["arrays"] or name in self.entry.get("layers", {})
+
+    def layer_info(self, name: str) -> dict[str, Any]:
+        """The manifest entry of layer ``name``: dtype, shape, codec, attrs, sidecar."""
+        if name not in self.entry.get("layers", {}):
+            raise KeyError(
+                f"domain {self.name!r} has no layer {name!r}; it has {list(self.layers)}"
+            )
+        info: dict[str, Any] = self.entry["layers"][name]
+        return info
+
+    def layer_sidecar(self, name: str) -> dict[str, Any]:
+        """Layer ``name``'s sidecar: ``checksums`` (one per frame) and ``report``."""
+        from dstdata.store.layers import read_sidecar
+
+        return read_sidecar(self, name)
+
+    def layer_writer(
+        self,
+        name: str,
+        dtype: Any,
+        *,
+        attrs: Mapping[str, Any],
+        codec: str | None = None,
+        overwrite: bool = False,
+    ) -> LayerWriter:
+        """A writer for layer ``name`` (resumes an interrupted one; ``done`` when committed
+        with the same attrs)."""
+        from dstdata.store.layers import LayerWriter
+
+        return LayerWriter.begin(self, name, dtype, attrs=attrs, codec=codec, overwrite=overwrite)
+
+    def remove_layer(self, name: str) -> Domain:
+        """Uncommit layer ``name`` (manifest first), delete its files; a fresh Domain."""
+        from dstdata.store.layers import remove_layer
+
+        return remove_layer(self, name)
 
     def report(self) -> dict[str, Any] | None:
         """The error report stored with the domain (frames skipped at ingest), if any."""
