@@ -211,3 +211,45 @@ def test_deep_recomputes_checksums(filled_store: Store) -> None:
     assert _errors(filled_store.url) == []  # shallow validation does not read images
     (f,) = _errors(filled_store.url, deep=True)
     assert (f.check, f.index, f.field) == ("checksum", 6, "checksum")
+
+
+def test_neighbours_must_be_reciprocal(filled_store: Store) -> None:
+    # frame 3's prev → 1: same sequence, earlier, in range — only the reciprocity is wrong
+    # (frame 1's next is 2, not 3); and frame 2's next (3) no longer points back
+    rewrite_table(filled_store, "fake", set_cell("prev", 3, 1))
+    found = {(f.index, f.field, f.value): f for f in _errors(filled_store.url)
+             if f.check == "neighbours"}
+    assert set(found) == {(3, "prev", 1), (2, "next", 3)}
+    assert "whose next is 3" in found[3, "prev", 1].expected
+
+
+def test_neighbours_must_be_reciprocal_forward(filled_store: Store) -> None:
+    rewrite_table(filled_store, "fake", set_cell("next", 5, 7))  # 5, 7 both in seq1
+    found = {(f.index, f.field, f.value) for f in _errors(filled_store.url)
+             if f.check == "neighbours"}
+    assert found == {(5, "next", 7), (6, "prev", 5)}
+
+
+@pytest.mark.parametrize(
+    ("column", "value", "bad"),
+    [
+        # the image is 48×24 px and covers [-0.5, 47.5] × [-0.5, 23.5] (centres at integers)
+        ("cx", -0.5, False),
+        ("cx", -0.5 - 1e-6, True),
+        ("cx", 47.5, False),
+        ("cx", 47.5 + 1e-6, True),
+        ("cy", -0.5, False),
+        ("cy", -0.5 - 1e-6, True),
+        ("cy", 23.5, False),
+        ("cy", 23.5 + 1e-6, True),
+    ],
+)
+def test_principal_point_bounds_are_the_image_extent(
+    filled_store: Store, column: str, value: float, bad: bool
+) -> None:
+    d = filled_store.domain("fake")
+    assert (int(d.frames.column("width")[4].as_py()), int(d.frames.column("height")[4].as_py())) \
+        == (48, 24)
+    rewrite_table(filled_store, "fake", set_cell(column, 4, value))
+    found = [(f.index, f.field) for f in _errors(filled_store.url) if f.check == "intrinsics"]
+    assert found == ([(4, column)] if bad else [])
