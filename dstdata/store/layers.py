@@ -61,7 +61,12 @@ LAYER_SIDECARS = "layers"
 
 _NAME = re.compile(r"^(pred|masks)/[A-Za-z0-9][A-Za-z0-9_.-]*$|^seg/(semantic|instance)$")
 
-_DEFAULT_DTYPE = {"pred": "float16", "masks": "uint8", "seg/semantic": "uint8"}
+_DEFAULT_DTYPE = {
+    "pred": "float16",
+    "masks": "uint8",
+    "seg/semantic": "uint8",
+    "seg/instance": "uint16",
+}
 _ALLOWED_KINDS = {"pred": "fiu", "masks": "ub", "seg": "u"}
 
 
@@ -83,10 +88,9 @@ def layer_kind(name: str) -> str:
 def default_layer_dtype(name: str) -> np.dtype:
     """float16 for ``pred/``, uint8 for ``masks/`` and ``seg/semantic``, uint16 for
     ``seg/instance``."""
-    check_layer_name(name)
-    if name == "seg/instance":
-        return np.dtype("uint16")
-    return np.dtype(_DEFAULT_DTYPE.get(name, _DEFAULT_DTYPE[layer_kind(name)]))
+    if check_layer_name(name) in _DEFAULT_DTYPE:
+        return np.dtype(_DEFAULT_DTYPE[name])
+    return np.dtype(_DEFAULT_DTYPE[layer_kind(name)])
 
 
 def _check_dtype(name: str, dtype: DTypeLike) -> np.dtype:
@@ -149,6 +153,8 @@ class LayerWriter:
     ) -> LayerWriter:
         check_layer_name(name)
         dt = _check_dtype(name, dtype)
+        domain.store.reload()  # another process may have committed layers since
+        domain = domain.store.domain(domain.name)
         w, h = domain.canvas_size
         plan = {
             "layer": name,
@@ -317,10 +323,10 @@ class LayerWriter:
                 actual=src.name,
                 expected=dt.name,
             )
-        out = np.ascontiguousarray(block, dtype=dt)
+        with np.errstate(over="ignore", invalid="ignore"):  # overflow → inf, refused below
+            out = np.ascontiguousarray(block, dtype=dt)
         if dt.kind == "f":
-            with np.errstate(over="ignore", invalid="ignore"):
-                bad = ~np.isfinite(out).reshape(len(rng), -1).all(axis=1)
+            bad = ~np.isfinite(out).reshape(len(rng), -1).all(axis=1)
             if bad.any():
                 j = int(np.flatnonzero(bad)[0])
                 i = rng.start + j

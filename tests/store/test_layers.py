@@ -1,0 +1,200 @@
+"""Layers on committed domains: write, read with plain zarr, resume, idempotence, removal."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zarr
+
+from dstdata.errors import InvalidValueError, ShapeError, StoreError, StoreExistsError, UsageError
+from dstdata.store import Domain, Store, open_store, write_layer
+from dstdata.store.layers import check_layer_name, default_layer_dtype
+from dstdata.store.rows import frame_checksum
+from dstdata.store.schema import validate_manifest
+from dstdata.validate import validate_store
+
+CHILD = Path(__file__).with_name("kill_layer_writer.py")
+ATTRS = {"producer": "test", "run": "r1", "checkpoint_sha256": "ab" * 32, "parameters": {"k": 1}}
+
+
+def _values(d: Domain, seed: int = 0) -> np.ndarray:
+    w, h = d.canvas_size
+    return np.random.default_rng(seed).uniform(0, 80, (len(d), h, w)).astype(np.float16)
+
+
+def _write(d: Domain, values: np.ndarray, **kw: object) -> Domain:
+    return write_layer(
+        d,
+        "pred/a",
+        np.float16,
+        lambda r: values[r.start : r.stop],
+        attrs=ATTRS,
+        **kw,  # type: ignore[arg-type]
+    )
+
+
+def test_layer_round_trip_with_plain_zarr(filled_store: Store) -> None:
+    d = filled_store.domain("fake")
+    values = _values(d)
+    d2 = _write(d, values, report={"frames_skipped": []})
+    assert d2.layers == ("pred/a",) and d2.has("pred/a") and not d.has("pred/b")
+    info = d2.layer_info("pred/a")
+    assert info["dtype"] == "float16" and info["shape"] == [10, 24, 48]
+    assert info["attrs"] == ATTRS and info["codec"] == "blosc-zstd-3"
+    # plain zarr, bit-exact, one frame per chunk, the domain's shards
+    arr = zarr.open_group(Path(filled_store.url) / "arrays.zarr", mode="r")["fake/pred/a"]
+    assert arr.dtype == np.float16 and arr.chunks == (1, 24, 48) and arr.shards == (4, 24, 48)
+    assert np.array_equal(arr[:].view(np.uint16), values.view(np.uint16))
+    # through the API too, and reopened from disk
+    again = open_store(filled_store.url).domain("fake")
+    for i in (0, 5, 9):
+        assert np.array_equal(again.read("pred/a", i), values[i])
+    assert again.array("pred/a").shape == (10, 24, 48)
+    side = again.layer_sidecar("pred/a")
+    assert side["checksums"] == [frame_checksum({"pred/a": values[i]}) for i in range(10)]
+    assert side["report"] == {"frames_skipped": []}
+    # the domain's own arrays and checksums are untouched
+    assert again.array_names == d.array_names
+    assert validate_store(filled_store.url, deep=True) == []
+    assert validate_manifest(json.loads((Path(filled_store.url) / "dst.json").read_text())) == []
+
+
+def test_old_store_without_layers_opens_and_validates(filled_store: Store) -> None:
+    m = json.loads((Path(filled_store.url) / "dst.json").read_text())
+    assert "layers" not in m["domains"]["fake"]
+    assert open_store(filled_store.url).domain("fake").layers == ()
+    assert validate_store(filled_store.url) == []
+
+
+def test_idempotent_and_overwrite_refusal(filled_store: Store) -> None:
+    d = filled_store.domain("fake")
+    values = _values(d)
+    d = _write(d, values)
+    w = d.layer_writer("pred/a", np.float16, attrs=ATTRS)
+    assert w.done and w.pending_shards() == []
+    calls: list[range] = []
+    write_layer(
+        d,
+        "pred/a",
+        np.float16,
+        lambda r: calls.append(r) or values[r.start : r.stop],  # type: ignore[func-returns-value]
+        attrs=ATTRS,
+    )
+    assert calls == []
+    with pytest.raises(StoreExistsError, match=r"pred/a.*--overwrite"):
+        d.layer_writer("pred/a", np.float16, attrs={**ATTRS, "run": "r2"})
+    with pytest.raises(StoreExistsError, match="--overwrite"):
+        d.layer_writer("pred/a", np.float32, attrs=ATTRS)
+    other = _values(d, seed=1)
+    d = write_layer(
+        d,
+        "pred/a",
+        np.float16,
+        lambda r: other[r.start : r.stop],
+        attrs={**ATTRS, "run": "r2"},
+        overwrite=True,
+    )
+    assert d.layer_info("pred/a")["attrs"]["run"] == "r2"
+    assert np.array_equal(d.read("pred/a", 3), other[3])
+
+
+def test_remove_layer_manifest_first_then_files(filled_store: Store) -> None:
+    d = _write(filled_store.domain("fake"), _values(filled_store.domain("fake")))
+    root = Path(filled_store.url)
+    assert (root / "arrays.zarr/fake/pred/a").exists() and (
+        root / "layers/fake/pred/a.json"
+    ).exists()
+    d = d.remove_layer("pred/a")
+    assert (
+        d.layers == ()
+        and "layers" not in json.loads((root / "dst.json").read_text())["domains"]["fake"]
+    )
+    assert not (root / "arrays.zarr/fake/pred/a").exists()
+    assert not (root / "layers/fake/pred/a.json").exists()
+    with pytest.raises(KeyError):
+        d.read("pred/a", 0)
+    with pytest.raises(UsageError, match="no layer"):
+        d.remove_layer("pred/a")
+    assert validate_store(filled_store.url, deep=True) == []
+    # removing the domain removes its layers' files too
+    d = _write(d, _values(d))
+    filled_store.remove_domain("fake")
+    assert not (root / "layers/fake").exists()
+
+
+@pytest.mark.parametrize(
+    "name", ["pred", "pred/", "pred/a/b", "seg/other", "masks/../x", "depth", "image", "foo/x"]
+)
+def test_bad_layer_names_are_usage_errors(filled_store: Store, name: str) -> None:
+    with pytest.raises(UsageError, match="layer name"):
+        filled_store.domain("fake").layer_writer(name, np.uint8, attrs={})
+
+
+def test_default_dtypes() -> None:
+    assert default_layer_dtype("pred/x") == np.float16
+    assert default_layer_dtype("masks/motion") == np.uint8
+    assert default_layer_dtype("seg/semantic") == np.uint8
+    assert default_layer_dtype("seg/instance") == np.uint16
+    assert check_layer_name("masks/motion.v2") == "masks/motion.v2"
+
+
+def test_write_shard_refuses_bad_blocks(filled_store: Store) -> None:
+    d = filled_store.domain("fake")
+    w = d.layer_writer("pred/a", np.float16, attrs=ATTRS)
+    assert w.shard_range(2) == range(8, 10)
+    with pytest.raises(ShapeError, match=r"\(4, 24, 48\)"):
+        w.write_shard(0, np.zeros((4, 24, 47), np.float16))
+    bad = np.zeros((4, 24, 48), np.float32)
+    bad[2, 3, 4] = np.nan
+    with pytest.raises(InvalidValueError, match=r"frame 2 \(fake/seq0/0000000002\).*NaN"):
+        w.write_shard(0, bad)
+    big = np.full((4, 24, 48), 1e6, np.float32)  # finite as float32, inf as float16
+    with pytest.raises(InvalidValueError, match="NaN/inf"):
+        w.write_shard(0, big)
+    m = d.layer_writer("masks/m", np.uint8, attrs={})
+    with pytest.raises(InvalidValueError, match="outside uint8"):
+        m.write_shard(0, np.full((4, 24, 48), 256, np.int64))
+    with pytest.raises(StoreError, match="not written yet"):
+        m.commit()
+    assert m.pending_shards() == [0, 1, 2]  # nothing was marked committed by a refused block
+
+
+def _kill_after(url: str, line: str) -> None:
+    with subprocess.Popen(
+        [sys.executable, str(CHILD), url], stdout=subprocess.PIPE, text=True
+    ) as proc:
+        assert proc.stdout is not None
+        for out in proc.stdout:
+            if out.strip() == line:
+                proc.send_signal(signal.SIGKILL)
+                break
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+
+
+@pytest.mark.parametrize("kill_at", ["start 4"])  # after shards 0..3 committed
+def test_sigkill_mid_layer_then_resume_equals_uninterrupted(tmp_path: Path, kill_at: str) -> None:
+    ref, url = str(tmp_path / "ref"), str(tmp_path / "killed")
+    subprocess.run([sys.executable, str(CHILD), ref], check=True, capture_output=True)
+    _kill_after(url, kill_at)
+    d = open_store(url).domain("d")
+    assert d.layers == ()  # not committed: the manifest does not list it
+    assert validate_store(url, deep=True) == []  # an unfinished layer leaves a valid store
+    out = subprocess.run(
+        [sys.executable, str(CHILD), url], check=True, capture_output=True, text=True
+    ).stdout
+    started = [int(x.split()[1]) for x in out.splitlines() if x.startswith("start")]
+    if kill_at == "start 4":
+        assert started[0] == 4  # shards 0..3 were committed before the kill and are kept
+    a, b = open_store(ref).domain("d"), open_store(url).domain("d")
+    assert a.layer_info("pred/k") == {**b.layer_info("pred/k")}
+    assert a.layer_sidecar("pred/k") == b.layer_sidecar("pred/k")
+    assert np.array_equal(a.array("pred/k")[:], b.array("pred/k")[:])
+    assert validate_store(url, deep=True) == []
+    assert not (Path(url) / "layer-staging").exists()
