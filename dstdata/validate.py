@@ -7,7 +7,6 @@ frame id, the field, the value found and what was expected.  ``errors`` make val
 
 from __future__ import annotations
 
-import io
 import json
 import logging
 import math
@@ -17,15 +16,18 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 import zarr
 
 from dstdata.errors import DstDataError
 from dstdata.store._fs import StoreLocation, sha256_hex
+from dstdata.store.arrowio import read_parquet
+from dstdata.store.damage import fix_text, shard_file
+from dstdata.store.layers import incomplete_layers
 from dstdata.store.layout import ARRAYS
 from dstdata.store.rows import frame_checksum
 from dstdata.store.schema import frames_schema, parse_format_version, validate_manifest
 from dstdata.store.store import MANIFEST, Domain, Store
+from dstdata.validate_layers import check_layers
 
 __all__ = ["Finding", "validate_store"]
 
@@ -149,6 +151,19 @@ def validate_store(
     for name in store.pending_domains():
         if domain is None or name == domain:
             out.extend(_incomplete(store, name))
+    for name, layer, done, total in incomplete_layers(store):
+        if domain is None or name == domain:
+            lctx = _Ctx(name, None)
+            lctx.add(
+                "layer-incomplete",
+                None,
+                layer,
+                f"{done} of {total} shards committed",
+                "a committed layer (the manifest does not list it yet)",
+                fix="the layer write was interrupted; rerun the command that writes it",
+                severity="warning",
+            )
+            out.extend(lctx.findings)
     for name in names:
         if name not in manifest["domains"]:
             if name not in store.pending_domains():
@@ -186,7 +201,19 @@ def _validate_domain(
         ctx = _Ctx(d.name, None)
         ctx.add("table", None, "table", d.entry["table"], "an existing frames table")
         return ctx.findings
-    table = pq.read_table(io.BytesIO(data))
+    try:
+        table = read_parquet(data)
+    except (pa.ArrowException, OSError, ValueError) as e:
+        ctx = _Ctx(d.name, None)
+        ctx.add(
+            "table",
+            None,
+            "table",
+            f"{d.entry['table']}: {type(e).__name__}: {e}",
+            "a Parquet frames table",
+            fix=fix_text(d.store.url, d.name),
+        )
+        return ctx.findings
     ctx = _Ctx(d.name, table)
     if sha256_hex(data) != d.entry["table_sha256"]:
         ctx.add(
@@ -211,6 +238,7 @@ def _validate_domain(
     _check_intrinsics(ctx, d, cols)
     _check_neighbours(ctx, cols)
     _check_planes(ctx, d, cols, deep=deep, progress=progress)
+    check_layers(ctx, d, deep=deep)
     return ctx.findings
 
 
@@ -424,23 +452,63 @@ def _check_planes(
     step = int(d.entry["shard_frames"])
     for lo in range(0, len(d), step):
         hi = min(lo + step, len(d))
-        blocks = {n: a[lo:hi] for n, a in arrays.items()}
+        blocks, broken = _read_blocks(ctx, d, arrays, lo, hi)
         for j in range(hi - lo):
             i = lo + j
+            if i in broken:  # already reported as corrupt; its checksum says nothing more
+                continue
             if "depth" in blocks:
                 _check_depth(ctx, i, blocks["depth"][j], cap, int(c["depth_valid_count"][i]))
             if deep:
                 got = frame_checksum({n: b[j] for n, b in blocks.items()})
                 if got != c["checksum"][i]:
+                    missing = [
+                        p for p in (shard_file(d, n, i, a) for n, a in arrays.items())
+                        if not d.store.location.exists(p)
+                    ]
                     ctx.add(
                         "checksum",
                         i,
                         "checksum",
-                        got[:16] + "…",
+                        got[:16] + "…" + (f" (shard file {missing} missing)" if missing else ""),
                         f"{c['checksum'][i][:16]}… recorded at write time (content changed)",
+                        fix=fix_text(d.store.url, d.name),
                     )
         if progress is not None:
             progress(hi - lo)
+
+
+def _read_blocks(
+    ctx: _Ctx, d: Domain, arrays: dict[str, Any], lo: int, hi: int
+) -> tuple[dict[str, np.ndarray], set[int]]:
+    """Frames ``lo:hi`` of every array (one shard), and the frames that did not decode.
+
+    A shard that fails as a whole is read again frame by frame, so every bad frame is
+    reported once per array (finding ``corrupt``) and the good ones are still checked."""
+    blocks: dict[str, np.ndarray] = {}
+    broken: set[int] = set()
+    for name, arr in arrays.items():
+        try:
+            blocks[name] = arr[lo:hi]
+            continue
+        except Exception:  # every codec / shard-index / I/O failure; located below
+            pass
+        block = np.full((hi - lo, *arr.shape[1:]), arr.fill_value, dtype=arr.dtype)
+        for i in range(lo, hi):
+            try:
+                block[i - lo] = arr[i]
+            except Exception as e:
+                broken.add(i)
+                ctx.add(
+                    "corrupt",
+                    i,
+                    name,
+                    f"{type(e).__name__}: {e}",
+                    f"a chunk that decodes (shard file {shard_file(d, name, i, arr)})",
+                    fix=fix_text(d.store.url, d.name),
+                )
+        blocks[name] = block
+    return blocks, broken
 
 
 def _check_depth(ctx: _Ctx, i: int, depth: np.ndarray, cap: float | None, count: int) -> None:

@@ -41,13 +41,16 @@ from dstdata.store.codecs import check_codec, zarr_compressors
 from dstdata.store.rows import frame_checksum
 
 if TYPE_CHECKING:
-    from dstdata.store.store import Domain
+    from dstdata.store.store import Domain, Store
 
 __all__ = [
+    "ALLOWED_DTYPE_KINDS",
+    "LAYER_NAME",
     "LAYER_STAGING",
     "LayerWriter",
     "check_layer_name",
     "default_layer_dtype",
+    "incomplete_layers",
     "layer_kind",
     "read_sidecar",
     "remove_layer",
@@ -59,7 +62,7 @@ log = logging.getLogger(__name__)
 LAYER_STAGING = "layer-staging"
 LAYER_SIDECARS = "layers"
 
-_NAME = re.compile(r"^(pred|masks)/[A-Za-z0-9][A-Za-z0-9_.-]*$|^seg/(semantic|instance)$")
+LAYER_NAME = re.compile(r"^(pred|masks)/[A-Za-z0-9][A-Za-z0-9_.-]*$|^seg/(semantic|instance)$")
 
 _DEFAULT_DTYPE = {
     "pred": "float16",
@@ -67,12 +70,12 @@ _DEFAULT_DTYPE = {
     "seg/semantic": "uint8",
     "seg/instance": "uint16",
 }
-_ALLOWED_KINDS = {"pred": "fiu", "masks": "ub", "seg": "u"}
+ALLOWED_DTYPE_KINDS = {"pred": "fiu", "masks": "ub", "seg": "u"}
 
 
 def check_layer_name(name: str) -> str:
     """``name`` when it is a valid layer name, else :class:`UsageError`."""
-    if not isinstance(name, str) or not _NAME.match(name):
+    if not isinstance(name, str) or not LAYER_NAME.match(name):
         raise UsageError(
             f"layer name {name!r}: expected pred/<name>, seg/semantic, seg/instance or "
             "masks/<name> (<name>: letters, digits, '_', '.', '-')"
@@ -96,7 +99,7 @@ def default_layer_dtype(name: str) -> np.dtype:
 def _check_dtype(name: str, dtype: DTypeLike) -> np.dtype:
     dt = np.dtype(dtype)
     kind = layer_kind(name)
-    if dt.kind not in _ALLOWED_KINDS[kind] or dt.itemsize > 8 or dt.kind == "b":
+    if dt.kind not in ALLOWED_DTYPE_KINDS[kind] or dt.itemsize > 8 or dt.kind == "b":
         raise UsageError(
             f"layer {name!r}: dtype {dt.name} not allowed; {kind}/ layers hold "
             + {
@@ -419,6 +422,23 @@ def read_sidecar(domain: Domain, name: str) -> dict[str, Any]:
             "modified outside dstdata"
         )
     out: dict[str, Any] = json.loads(data)
+    return out
+
+
+def incomplete_layers(store: Store) -> list[tuple[str, str, int, int | None]]:
+    """Layer writes in progress: ``(domain, layer, shards committed, shards planned)``."""
+    loc = store.location
+    out: list[tuple[str, str, int, int | None]] = []
+    for dom in loc.listdir(LAYER_STAGING):
+        for kind in loc.listdir(LAYER_STAGING, dom):
+            for leaf in loc.listdir(LAYER_STAGING, dom, kind):
+                parts = (LAYER_STAGING, dom, kind, leaf)
+                done = len([n for n in loc.listdir(*parts, "shards") if n.endswith(".json")])
+                total: int | None = None
+                if loc.exists(*parts, "plan.json"):
+                    plan = json.loads(loc.read_bytes(*parts, "plan.json"))
+                    total = -(-int(plan["n_frames"]) // int(plan["shard_frames"]))
+                out.append((dom, f"{kind}/{leaf}", done, total))
     return out
 
 

@@ -185,7 +185,15 @@ def test_sigkill_mid_layer_then_resume_equals_uninterrupted(tmp_path: Path, kill
     _kill_after(url, kill_at)
     d = open_store(url).domain("d")
     assert d.layers == ()  # not committed: the manifest does not list it
-    assert validate_store(url, deep=True) == []  # an unfinished layer leaves a valid store
+    # an unfinished layer leaves a valid store: one warning, no error
+    (warn,) = validate_store(url, deep=True)
+    assert (warn.severity, warn.check, warn.domain, warn.field) == (
+        "warning",
+        "layer-incomplete",
+        "d",
+        "pred/k",
+    )
+    assert warn.value == ("4 of 8 shards committed" if kill_at == "start 4" else warn.value)
     out = subprocess.run(
         [sys.executable, str(CHILD), url], check=True, capture_output=True, text=True
     ).stdout
@@ -198,3 +206,61 @@ def test_sigkill_mid_layer_then_resume_equals_uninterrupted(tmp_path: Path, kill
     assert np.array_equal(a.array("pred/k")[:], b.array("pred/k")[:])
     assert validate_store(url, deep=True) == []
     assert not (Path(url) / "layer-staging").exists()
+
+
+def _layer_store(filled_store: Store) -> tuple[Domain, Path]:
+    d = _write(filled_store.domain("fake"), _values(filled_store.domain("fake")))
+    return d, Path(filled_store.url)
+
+
+def test_validate_catches_a_changed_frame_only_under_deep(filled_store: Store) -> None:
+    d, root = _layer_store(filled_store)
+    arr = zarr.open_group(root / "arrays.zarr", mode="r+")["fake/pred/a"]
+    frame = arr[6]
+    frame[0, 0] += 1
+    arr[6] = frame
+    assert validate_store(filled_store.url) == []
+    (f,) = validate_store(filled_store.url, deep=True)
+    assert (f.check, f.domain, f.field, f.index, f.frame_key) == (
+        "layer-checksum",
+        "fake",
+        "pred/a",
+        6,
+        "fake/seq1/0000000006",
+    )
+
+
+def test_validate_catches_nan_in_a_float_layer(filled_store: Store) -> None:
+    d, root = _layer_store(filled_store)
+    arr = zarr.open_group(root / "arrays.zarr", mode="r+")["fake/pred/a"]
+    frame = arr[2]
+    frame[3, 4] = np.nan
+    arr[2] = frame
+    found = validate_store(filled_store.url)
+    assert [(f.check, f.field, f.index, f.value) for f in found] == [
+        ("layer", "pred/a", 2, "1 NaN/inf pixels")
+    ]
+    assert found[0].frame_key == "fake/seq0/0000000002"
+
+
+def test_validate_catches_a_layer_of_the_wrong_shape(filled_store: Store) -> None:
+    d, root = _layer_store(filled_store)
+    arr = zarr.open_group(root / "arrays.zarr", mode="r+")["fake/pred/a"]
+    arr.resize((9, 24, 48))
+    (f,) = validate_store(filled_store.url)
+    assert (f.check, f.field, f.value) == ("layer", "pred/a", "(9, 24, 48) float16")
+    assert "(10, 24, 48) float16" in f.expected
+
+
+def test_validate_catches_a_bad_manifest_entry_and_a_tampered_sidecar(filled_store: Store) -> None:
+    d, root = _layer_store(filled_store)
+    side = root / "layers/fake/pred/a.json"
+    side.write_text(side.read_text().replace('"report": null', '"report": 1'))
+    (f,) = validate_store(filled_store.url, deep=True)
+    assert (f.check, f.field) == ("layer", "pred/a.sidecar_sha256")
+    m = json.loads((root / "dst.json").read_text())
+    del m["domains"]["fake"]["layers"]["pred/a"]["sidecar_sha256"]
+    (root / "dst.json").write_text(json.dumps(m))
+    found = validate_store(filled_store.url)
+    assert [f.check for f in found] == ["manifest-schema"]
+    assert "sidecar_sha256" in str(found[0].value)
