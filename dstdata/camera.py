@@ -36,14 +36,26 @@ __all__ = [
 
 
 def fov_deg(focal_px: float, size_px: float) -> float:
-    """Field of view ``2·atan(size / (2·focal))`` in degrees."""
+    """Field of view ``2·atan(size / (2·focal))`` in degrees.
+
+    A focal length of half the image size is a 90° field of view:
+
+    >>> fov_deg(500.0, 1000)
+    90.0
+    """
     if focal_px <= 0:
         raise IntrinsicsError(f"focal={focal_px!r} px, expected > 0")
     return math.degrees(2.0 * math.atan(size_px / (2.0 * focal_px)))
 
 
 def focal_from_fov(fov_deg_value: float, size_px: float) -> float:
-    """Focal length in pixels that gives ``fov_deg_value`` degrees over ``size_px`` pixels."""
+    """Focal length in pixels that gives ``fov_deg_value`` degrees over ``size_px`` pixels.
+
+    >>> round(focal_from_fov(90.0, 1000), 9)
+    500.0
+    >>> round(fov_deg(focal_from_fov(47.3, 1936), 1936), 9)
+    47.3
+    """
     if not 0 < fov_deg_value < 180:
         raise IntrinsicsError(f"fov={fov_deg_value!r}°, expected 0 < fov < 180")
     return size_px / (2.0 * math.tan(math.radians(fov_deg_value) / 2.0))
@@ -85,6 +97,16 @@ def project(
 
     Returns ``(uv, z)``: ``uv`` ``(N, 2)`` sub-pixel coordinates and ``z`` ``(N,)`` depths.
     Points with ``z ≤ 0`` get ``uv = NaN``.
+
+    A point on the optical axis lands on the principal point; one 1 m right at 10 m lands
+    ``fx/10`` px to its right:
+
+    >>> k = Intrinsics(100, 100, 49.5, 24.5, 100, 50)
+    >>> uv, z = project(k, [[0.0, 0.0, 5.0], [1.0, 0.0, 10.0], [0.0, 0.0, -1.0]])
+    >>> uv.tolist()[:2], z.tolist()
+    ([[49.5, 24.5], [59.5, 24.5]], [5.0, 10.0, -1.0])
+    >>> bool(np.isnan(uv[2]).all())
+    True
     """
     p = np.asarray(points_cam, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3:
@@ -99,7 +121,14 @@ def project(
 
 
 def backproject(k: Intrinsics, uv: ArrayLike, depth: ArrayLike) -> NDArray[np.float64]:
-    """Lift ``(N, 2)`` pixel coordinates with z-depths ``(N,)`` (metres) to ``(N, 3)`` points."""
+    """Lift ``(N, 2)`` pixel coordinates with z-depths ``(N,)`` (metres) to ``(N, 3)`` points.
+
+    The inverse of :func:`project` (depth is z, not ray length):
+
+    >>> k = Intrinsics(100, 100, 49.5, 24.5, 100, 50)
+    >>> backproject(k, [[59.5, 24.5], [49.5, 44.5]], [10.0, 2.0]).tolist()
+    [[1.0, 0.0, 10.0], [0.0, 0.4, 2.0]]
+    """
     q = np.asarray(uv, dtype=np.float64)
     z = np.asarray(depth, dtype=np.float64)
     if q.ndim != 2 or q.shape[1] != 2 or z.shape != (q.shape[0],):
@@ -118,6 +147,16 @@ def affine_between(src: Intrinsics, dst: Intrinsics) -> NDArray[np.float64]:
 
     It scales by ``f_dst / f_src`` per axis and shifts so the principal points coincide.
     Because both use integer pixel centres, ``A`` is what ``cv2.warpAffine`` expects.
+
+    Halving the focal length (same centre of a 100×50 image onto 50×25) maps the image edge
+    ``-0.5`` to ``-0.5``:
+
+    >>> a = affine_between(Intrinsics(100, 100, 49.5, 24.5, 100, 50),
+    ...                    Intrinsics(50, 50, 24.5, 12, 50, 25))
+    >>> a.tolist()
+    [[0.5, 0.0, -0.25], [0.0, 0.5, -0.25]]
+    >>> apply_affine(a, [[-0.5, -0.5], [99.5, 49.5]]).tolist()
+    [[-0.5, -0.5], [49.5, 24.5]]
     """
     ax, ay = dst.fx / src.fx, dst.fy / src.fy
     return np.array(
@@ -135,12 +174,23 @@ def apply_affine(a: ArrayLike, uv: ArrayLike) -> NDArray[np.float64]:
 
 
 def invert_affine(a: ArrayLike) -> NDArray[np.float64]:
-    """Inverse of a 2×3 affine map."""
+    """Inverse of a 2×3 affine map.
+
+    >>> invert_affine([[0.5, 0.0, -0.25], [0.0, 2.0, 1.0]]).tolist()
+    [[2.0, 0.0, 0.5], [0.0, 0.5, -0.5]]
+    """
     m = np.vstack([np.asarray(a, dtype=np.float64), [0.0, 0.0, 1.0]])
     return np.linalg.inv(m)[:2]
 
 
 def equal_fov_crop_size(src: Intrinsics, dst: Intrinsics) -> tuple[float, float]:
     """The source-image window ``(w, h)`` that spans the destination's field of view:
-    the paper's ``w_S→T = w_T·f_S/f_T`` (and the same for the height)."""
+    the paper's ``w_S→T = w_T·f_S/f_T`` (and the same for the height).
+
+    A source with twice the target's focal length needs a window twice the target's size:
+
+    >>> equal_fov_crop_size(Intrinsics(200, 200, 99.5, 49.5, 400, 200),
+    ...                     Intrinsics(100, 100, 63.5, 31.5, 128, 64))
+    (256.0, 128.0)
+    """
     return dst.width * src.fx / dst.fx, dst.height * src.fy / dst.fy

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import uuid
 from pathlib import Path
 
@@ -10,7 +11,32 @@ import pytest
 from dstdata.store import Store, create_store, write_frames
 from dstdata.testing import make_frames
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+HERE = Path(__file__).resolve().parent
+SHARED = HERE.parent.parent / "shared"
+DEVKIT_PY = HERE.parent / ".devkit-venv" / "bin" / "python"
+
+# Child scripts and helper modules beside the tests (kill_writer.py, devkit_check.py, …) run
+# their work at import; --doctest-modules must not import them.  They are never test files.
+collect_ignore = [
+    str(p.relative_to(HERE))
+    for p in HERE.rglob("*.py")
+    if not p.name.startswith("test_") and p.name not in ("conftest.py", "__init__.py")
+]
+
+
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    """Tests marked ``devkit`` need ``.devkit-venv`` (built by ``.ci/devkit-env.sh``).  They
+    are the only check against the official nuScenes client, so under CI (``CI=true``) a
+    missing environment fails them; elsewhere they skip, saying what goes unchecked."""
+    if item.get_closest_marker("devkit") is None or DEVKIT_PY.exists():
+        return
+    what = (
+        f"{DEVKIT_PY} is absent (build it with `bash .ci/devkit-env.sh`): the nuScenes tables "
+        "and projections go unchecked against the official nuscenes-devkit"
+    )
+    if os.environ.get("CI", "").lower() in ("true", "1"):
+        pytest.fail(f"CI=true and {what}", pytrace=False)
+    pytest.skip(what)
 
 
 @pytest.fixture

@@ -23,7 +23,10 @@ KITTI_CANVAS = resize_intrinsics(Intrinsics(721.5377, 721.5377, 609.5593, 172.85
                                  1024, 320)
 
 
-@pytest.mark.skipif(not REAL_DDAD.is_dir(), reason=f"real DDAD sample absent ({REAL_DDAD})")
+@pytest.mark.skipif(not REAL_DDAD.is_dir(), reason=(
+    f"real DDAD sample absent ({REAL_DDAD}): adjusting real DDAD frames onto a KITTI canvas "
+    "goes unchecked (ingest → adjust → validate on real images)"
+))
 def test_real_ddad_onto_a_kitti_canvas(store: Store) -> None:
     src = open_source("ddad", REAL_DDAD, SourceOptions(camera="CAMERA_01"))
     ingest(src, store, "ddad")

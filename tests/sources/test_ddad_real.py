@@ -28,7 +28,10 @@ from dstdata.types import Frame, Pose
 from dstdata.validate import validate_store
 
 REAL = Path(__file__).resolve().parents[2].parent / "shared" / "realdata" / "ddad_dgp"
-pytestmark = pytest.mark.skipif(not REAL.is_dir(), reason=f"real DDAD sample absent ({REAL})")
+pytestmark = pytest.mark.skipif(not REAL.is_dir(), reason=(
+    f"real DDAD sample absent ({REAL}): the DDAD adapter goes unchecked against real DGP "
+    "files (K, poses, quaternions, LiDAR depth on real images)"
+))
 CAMERAS = ("CAMERA_01", "CAMERA_05", "CAMERA_06")
 
 

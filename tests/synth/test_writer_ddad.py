@@ -240,7 +240,10 @@ def test_rfc3339() -> None:
     assert ddad.rfc3339(1_500_000) == "1970-01-01T00:00:01.500Z"
 
 
-@pytest.mark.skipif(not REAL.is_dir(), reason="shared/realdata/ddad_dgp is absent")
+@pytest.mark.skipif(not REAL.is_dir(), reason=(
+    "shared/realdata/ddad_dgp is absent: the synthetic DDAD writer's JSON field names go "
+    "unchecked against the real DGP sample"
+))
 def test_field_names_match_real_sample(written: tuple[Path, Recording]) -> None:
     out, _ = written
     real_ds = json.loads((REAL / "scene_dataset_v1.0.json").read_text())
