@@ -287,6 +287,7 @@ def _add_show(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--domain", required=True)
     p.add_argument("--index", type=int, default=0)
     p.add_argument("--out", default="preview.png")
+    p.add_argument("--layer", help="draw the RGB and this layer only (pred/…, seg/…, masks/…)")
     p.set_defaults(handler=_cmd_show)
 
 
@@ -294,8 +295,112 @@ def _cmd_show(args: argparse.Namespace) -> int:
     from dstdata.preview import save_preview
     from dstdata.store import open_store
 
-    panels = save_preview(open_store(args.store).domain(args.domain), args.index, args.out)
+    domain = open_store(args.store).domain(args.domain)
+    panels = save_preview(domain, args.index, args.out, layer=args.layer)
     print(f"wrote {args.out} ({', '.join(panels)})")
+    return 0
+
+
+# -- layers -------------------------------------------------------------------------------
+def _add_layers(sub: argparse._SubParsersAction) -> None:
+    from dstdata.layers_io import RESIZE
+
+    p = sub.add_parser("layers", help="list, import, export or remove a domain's layers")
+    lsub = p.add_subparsers(dest="layers_command", required=True, metavar="ACTION")
+    ls = lsub.add_parser("list", help="the committed layers with dtype, producer, report")
+    ls.add_argument("store", help="store path or fsspec URL")
+    ls.add_argument("--domain", help="only this domain")
+    ls.add_argument("--json", action="store_true", help="print JSON (attrs and reports in full)")
+    ls.set_defaults(handler=_cmd_layers_list)
+    rm = lsub.add_parser("remove", help="uncommit a layer and delete its files")
+    rm.add_argument("store", help="store path or fsspec URL")
+    rm.add_argument("--domain", required=True)
+    rm.add_argument("--name", required=True, help="layer name, e.g. pred/mono")
+    rm.set_defaults(handler=_cmd_layers_remove)
+    im = lsub.add_parser("import", help="predictions made elsewhere (.npz or .npy/.png folder)")
+    im.add_argument("store", help="store path or fsspec URL")
+    im.add_argument("--domain", required=True)
+    im.add_argument("--name", required=True, help="layer name: pred/NAME, masks/NAME, seg/…")
+    im.add_argument(
+        "--from",
+        dest="source",
+        required=True,
+        help="FILE.npz keyed by frame_key or index, or a folder of <frame_key>.npy|.png",
+    )
+    im.add_argument(
+        "--scale", type=float, default=1.0, help="multiply values (1/256 for KITTI 16-bit PNG)"
+    )
+    im.add_argument(
+        "--resize",
+        choices=RESIZE,
+        default="none",
+        help="when a plane's size differs from its frame's (default none: an error)",
+    )
+    im.add_argument("--dtype", help="stored dtype (default float16 pred/, uint8 masks/ …)")
+    im.add_argument("--overwrite", action="store_true", help="replace a layer with other content")
+    im.set_defaults(handler=_cmd_layers_import)
+    ex = lsub.add_parser("export", help="a layer to .npz, keyed by frame_key, real frame sizes")
+    ex.add_argument("store", help="store path or fsspec URL")
+    ex.add_argument("--domain", required=True)
+    ex.add_argument("--name", required=True)
+    ex.add_argument("--out", required=True, help="FILE.npz")
+    ex.set_defaults(handler=_cmd_layers_export)
+
+
+def _cmd_layers_list(args: argparse.Namespace) -> int:
+    from dstdata.layers_io import format_layer_rows, layer_rows
+    from dstdata.store import open_store
+
+    rows = layer_rows(open_store(args.store), args.domain)
+    print(json.dumps(rows, indent=2) if args.json else format_layer_rows(rows))
+    return 0
+
+
+def _cmd_layers_remove(args: argparse.Namespace) -> int:
+    from dstdata.store import open_store
+
+    open_store(args.store).domain(args.domain).remove_layer(args.name)
+    print(f"removed layer {args.name} of domain {args.domain}")
+    return 0
+
+
+def _cmd_layers_import(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from dstdata.layers_io import import_layer
+    from dstdata.store import open_store
+
+    domain = open_store(args.store).domain(args.domain)
+    try:
+        dtype = None if args.dtype is None else np.dtype(args.dtype)
+    except TypeError:
+        raise UsageError(f"--dtype {args.dtype!r}: not a numpy dtype name") from None
+    res = import_layer(
+        domain,
+        args.name,
+        args.source,
+        scale=args.scale,
+        resize=args.resize,
+        dtype=dtype,
+        overwrite=args.overwrite,
+        progress=_progress(len(domain), f"import {args.name}"),
+    )
+    state = "already holds this import; nothing to do" if res.unchanged else "written"
+    print(f"layer {args.name} of domain {args.domain}: {res.frames} frames, {state}")
+    if res.missing:
+        shown = ", ".join(res.missing[:10]) + (" …" if len(res.missing) > 10 else "")
+        print(f"{len(res.missing)} frame(s) missing from the input (left 0): {shown}")
+    if res.unmatched:
+        print(f"{len(res.unmatched)} input key(s) name no frame: {', '.join(res.unmatched[:10])}")
+    return 0
+
+
+def _cmd_layers_export(args: argparse.Namespace) -> int:
+    from dstdata.layers_io import export_layer
+    from dstdata.store import open_store
+
+    n = export_layer(open_store(args.store).domain(args.domain), args.name, args.out)
+    print(f"wrote {args.out} ({n} frames of {args.name})")
     return 0
 
 
@@ -340,6 +445,7 @@ COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_demo,
     _add_info,
     _add_ingest,
+    _add_layers,
     _add_show,
     _add_validate,
     _add_synth,

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -27,6 +28,8 @@ class DomainSummary:
     depth_kinds: dict[str, int]
     depth_coverage: float
     bytes_on_disk: int
+    layers: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Layer name → ``dtype``, ``shape``, ``codec``, ``attrs`` (the manifest entry)."""
 
 
 def summarize(store: Store) -> list[DomainSummary]:
@@ -54,6 +57,10 @@ def summarize(store: Store) -> list[DomainSummary]:
                 depth_coverage=coverage,
                 bytes_on_disk=store.location.size_on_disk("arrays.zarr", d.name)
                 + store.location.size_on_disk("tables", f"{d.name}.parquet"),
+                layers={
+                    n: {k: d.layer_info(n)[k] for k in ("dtype", "shape", "codec", "attrs")}
+                    for n in d.layers
+                },
             )
         )
     return out
@@ -108,6 +115,21 @@ def format_table(rows: list[DomainSummary]) -> str:
             ]
         )
     widths = [max(len(row[i]) for row in lines) for i in range(len(head))]
-    return "\n".join(
+    text = "\n".join(
         "  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)).rstrip() for row in lines
     )
+    layer_lines = [
+        f"  {r.name}  {n}  {e['dtype']}  {_attrs_line(e['attrs'])}"
+        for r in rows
+        for n, e in r.layers.items()
+    ]
+    return text + ("\n\nlayers:\n" + "\n".join(layer_lines) if layer_lines else "")
+
+
+def _attrs_line(attrs: dict[str, Any]) -> str:
+    """``producer run`` and the first 12 hex digits of a checkpoint's sha256, when given."""
+    parts = [str(attrs[k]) for k in ("producer", "run") if attrs.get(k)]
+    sha = attrs.get("checkpoint_sha256")
+    if sha:
+        parts.append(f"sha256 {str(sha)[:12]}")
+    return " ".join(parts)

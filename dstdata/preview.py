@@ -9,9 +9,10 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from dstdata.errors import UsageError
 from dstdata.store import Domain
 
-__all__ = ["colorize_depth", "frame_panels", "save_preview"]
+__all__ = ["colorize_depth", "frame_panels", "layer_panels", "save_preview"]
 
 # Cityscapes trainId colours (RGB), 0..18; 255 (ignore) is black.
 _CITYSCAPES = np.array(
@@ -77,24 +78,63 @@ def frame_panels(domain: Domain, index: int) -> dict[str, NDArray[np.uint8]]:
     if "valid" in names:
         panels["valid"] = _rgba(domain.read("valid", index) * 255)
     if "semantic" in names:
-        sem = domain.read("semantic", index)
-        panels["semantic"] = _rgba(
-            np.where(sem[..., None] < len(_CITYSCAPES), _CITYSCAPES[np.minimum(sem, 18)], 0)
-        )
+        panels["semantic"] = _semantic_rgba(domain.read("semantic", index))
     if "instance" in names:
-        inst = domain.read("instance", index).astype(np.uint32)
-        rng = np.random.default_rng(0).integers(64, 256, (int(inst.max()) + 1, 3), dtype=np.uint8)
-        rng[0] = 0
-        panels["instance"] = _rgba(rng[inst])
+        panels["instance"] = _instance_rgba(domain.read("instance", index))
     if "motion" in names:
         panels["motion"] = _rgba(domain.read("motion", index) * 255)
     return panels
 
 
-def save_preview(domain: Domain, index: int, out: str | Path) -> list[str]:
-    """Write the panels of frame ``index`` as one PNG, two per row with their names;
-    return the panel names."""
-    panels = frame_panels(domain, index)
+def _semantic_rgba(sem: NDArray[Any]) -> NDArray[np.uint8]:
+    """Cityscapes trainId colours; ids outside 0..18 (255 = ignore) black."""
+    sem = sem.astype(np.int64)
+    inside = (sem >= 0) & (sem < len(_CITYSCAPES))
+    return _rgba(np.where(inside[..., None], _CITYSCAPES[np.clip(sem, 0, 18)], 0))
+
+
+def _instance_rgba(inst: NDArray[Any]) -> NDArray[np.uint8]:
+    """A fixed random colour per instance id; 0 (none) black."""
+    ids = inst.astype(np.int64)
+    rng = np.random.default_rng(0).integers(64, 256, (int(ids.max()) + 1, 3), dtype=np.uint8)
+    rng[0] = 0
+    return _rgba(rng[np.maximum(ids, 0)])
+
+
+def layer_panels(domain: Domain, index: int, name: str) -> dict[str, NDArray[np.uint8]]:
+    """RGB and layer ``name`` of frame ``index``: float (``pred/``) layers colour-mapped like
+    depth with 0 transparent; ``seg/semantic`` in Cityscapes colours, other label layers with
+    a palette; ``masks/`` as a red overlay on the RGB image."""
+    from dstdata.store.layers import layer_kind
+
+    if name not in domain.layers:
+        raise UsageError(
+            f"domain {domain.name!r} has no layer {name!r}; it has {list(domain.layers)}"
+        )
+    rgb = domain.read("image", index)
+    values = domain.read(name, index)
+    panels = {"rgb": _rgba(rgb)}
+    kind = layer_kind(name)
+    if kind == "masks":
+        on = values > 0
+        over = rgb.astype(np.float32)
+        over[on] = 0.45 * over[on] + 0.55 * np.array([255.0, 0.0, 0.0])
+        panels[name] = _rgba(over.round().astype(np.uint8))
+    elif name == "seg/semantic":
+        panels[name] = _semantic_rgba(values)
+    elif kind == "seg" or values.dtype.kind in "iu":
+        panels[name] = _instance_rgba(values)
+    else:
+        panels[name] = colorize_depth(values.astype(np.float32))
+    return panels
+
+
+def save_preview(
+    domain: Domain, index: int, out: str | Path, *, layer: str | None = None
+) -> list[str]:
+    """Write the panels of frame ``index`` (or, with ``layer``, the RGB and that layer) as one
+    PNG, two per row with their names; return the panel names."""
+    panels = frame_panels(domain, index) if layer is None else layer_panels(domain, index, layer)
     h, w = next(iter(panels.values())).shape[:2]
     label = 22
     cells = []
