@@ -440,12 +440,58 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 1 if errors else 0
 
 
+# -- lease --------------------------------------------------------------------------------
+def _add_lease(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("lease", help="show or break the leases of domain writes in progress")
+    lsub = p.add_subparsers(dest="lease_command", required=True, metavar="ACTION")
+    show = lsub.add_parser("show", help="every lease: holder host, pid, start, state")
+    show.add_argument("store", help="store path or fsspec URL")
+    show.set_defaults(handler=_cmd_lease_show)
+    brk = lsub.add_parser(
+        "break", help="remove a stale lease (its writer is gone), so a new writer may start"
+    )
+    brk.add_argument("store", help="store path or fsspec URL")
+    brk.add_argument("--domain", required=True)
+    brk.add_argument("--layer", help="the lease of this layer's write (pred/…, seg/…, masks/…)")
+    brk.add_argument(
+        "--force", action="store_true", help="also break a lease held from another host"
+    )
+    brk.set_defaults(handler=_cmd_lease_break)
+
+
+def _cmd_lease_show(args: argparse.Namespace) -> int:
+    from dstdata.store import open_store
+    from dstdata.store.lock import lease_state, list_leases
+
+    leases = list_leases(open_store(args.store).location)
+    for path, lease in leases:
+        print(f"{path}: {lease.what} written by {lease.describe()} [{lease_state(lease)}]")
+    if not leases:
+        print("no leases: no write in progress")
+    return 0
+
+
+def _cmd_lease_break(args: argparse.Namespace) -> int:
+    from dstdata.store import open_store
+    from dstdata.store.lock import break_lease, lease_parts
+
+    loc = open_store(args.store).location
+    what = f"domain {args.domain!r}" + (f" layer {args.layer!r}" if args.layer else "")
+    lease = break_lease(loc, lease_parts(args.domain, args.layer), what=what, force=args.force)
+    if lease is None:
+        print(f"no lease on {what}: nothing to break")
+    else:
+        print(f"broke the lease on {what} ({lease.describe()}); rerun its command to resume")
+    return 0
+
+
 COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_adjust,
     _add_demo,
     _add_info,
     _add_ingest,
     _add_layers,
+    _add_lease,
     _add_show,
     _add_validate,
     _add_synth,

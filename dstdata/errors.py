@@ -17,7 +17,9 @@
     │   ├── SchemaVersionError                 unknown format version (names found and supported)
     │   ├── StoreExistsError (FileExistsError) refusing to replace without overwrite
     │   ├── DomainNotFoundError (KeyError)
-    │   └── IncompleteStoreError               manifest missing: an interrupted write
+    │   ├── IncompleteStoreError               manifest missing: an interrupted write
+    │   ├── CorruptStoreError                  a chunk, shard, table or manifest damaged on disk
+    │   └── LeaseHeldError                     another writer holds the domain's lease
     ├── ValidationError                        validate found problems (carries the findings)
     └── UsageError                             a command asked for something impossible
 
@@ -31,11 +33,13 @@ from __future__ import annotations
 __all__ = [
     "CalibrationError",
     "CorruptFileError",
+    "CorruptStoreError",
     "DomainNotFoundError",
     "DstDataError",
     "IncompleteStoreError",
     "IntrinsicsError",
     "InvalidValueError",
+    "LeaseHeldError",
     "MissingFileError",
     "PathEscapeError",
     "PoseError",
@@ -126,6 +130,43 @@ class DomainNotFoundError(StoreError, KeyError):
 
 class IncompleteStoreError(StoreError):
     """The store (or a domain) was never committed: an interrupted write.  Resume it."""
+
+
+class CorruptStoreError(StoreError):
+    """Committed data that no longer reads back: a chunk that fails to decompress, a damaged
+    shard index, a missing or truncated shard file, a table or manifest edited outside dstdata.
+
+    The message names store, domain, array, frame index and ``dataset/sequence/frame_key``,
+    the file, and the fix; the same values are attributes (``None`` where unknown).
+    """
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        store: str | None = None,
+        domain: str | None = None,
+        array: str | None = None,
+        index: int | None = None,
+        frame: str | None = None,
+        path: str | None = None,
+    ) -> None:
+        super().__init__(message)
+        self.store, self.domain, self.array = store, domain, array
+        self.index, self.frame, self.path = index, frame, path
+
+    def __reduce__(self) -> tuple[object, ...]:  # keyword-only fields survive pickling
+        kw = {k: getattr(self, k) for k in ("store", "domain", "array", "index", "frame", "path")}
+        return (_rebuild_corrupt, (str(self), kw))
+
+
+def _rebuild_corrupt(message: str, kw: dict[str, object]) -> CorruptStoreError:
+    return CorruptStoreError(message, **kw)  # type: ignore[arg-type]
+
+
+class LeaseHeldError(StoreError):
+    """Another writer holds the lease on the domain (or layer) being written; the message
+    names its host, pid and start time and how to break the lease if that writer is gone."""
 
 
 class ValidationError(DstDataError):

@@ -7,7 +7,6 @@ a domain exists once the manifest lists it), ``arrays.zarr/<domain>/<array>`` (Z
 
 from __future__ import annotations
 
-import io
 import json
 import logging
 import os
@@ -15,7 +14,6 @@ from collections.abc import Iterator, Mapping
 from typing import TYPE_CHECKING, Any
 
 import pyarrow as pa
-import pyarrow.parquet as pq
 import zarr
 from numpy.typing import NDArray
 
@@ -26,7 +24,9 @@ from dstdata.errors import (
     StoreError,
     StoreExistsError,
 )
-from dstdata.store._fs import StoreLocation, sha256_hex
+from dstdata.store._fs import StoreLocation
+from dstdata.store.damage import load_table, read_plane
+from dstdata.store.lock import check_staging_free, clear_staging, store_lock
 from dstdata.store.rows import row_intrinsics, row_pose
 from dstdata.store.schema import FORMAT_NAME, FORMAT_VERSION, parse_format_version
 from dstdata.types import Frame, Intrinsics
@@ -93,7 +93,10 @@ class Store:
             "created_by": f"dstdata {__version__}",
             "domains": {},
         }
-        loc.write_atomic(_dumps(manifest), MANIFEST)
+        with store_lock(loc):  # a concurrent creator may have made it (and committed) meanwhile
+            if loc.exists(MANIFEST) and not overwrite:
+                return cls.open(url)
+            loc.write_atomic(_dumps(manifest), MANIFEST)
         return cls(loc, manifest)
 
     # -- manifest ----------------------------------------------------------------------
@@ -113,23 +116,26 @@ class Store:
     ) -> None:
         """The one read-modify-write of the manifest: set (or, with ``None``, drop) domain
         ``name``'s entry, or with ``layer`` that layer's entry under the domain's ``layers``."""
-        self.reload()
-        if layer is not None:
-            if name not in self._manifest["domains"]:
-                raise DomainNotFoundError(f"{self.url}: no domain {name!r} (removed meanwhile?)")
-            dom = self._manifest["domains"][name]
-            layers = dom.setdefault("layers", {})
-            if entry is None:
-                layers.pop(layer, None)
+        with store_lock(self.location):  # concurrent commits: none erases another
+            self.reload()
+            if layer is not None:
+                if name not in self._manifest["domains"]:
+                    raise DomainNotFoundError(
+                        f"{self.url}: no domain {name!r} (removed meanwhile?)"
+                    )
+                dom = self._manifest["domains"][name]
+                layers = dom.setdefault("layers", {})
+                if entry is None:
+                    layers.pop(layer, None)
+                else:
+                    layers[layer] = entry
+                if not layers:
+                    del dom["layers"]
+            elif entry is None:
+                self._manifest["domains"].pop(name, None)
             else:
-                layers[layer] = entry
-            if not layers:
-                del dom["layers"]
-        elif entry is None:
-            self._manifest["domains"].pop(name, None)
-        else:
-            self._manifest["domains"][name] = entry
-        self.location.write_atomic(_dumps(self._manifest), MANIFEST)
+                self._manifest["domains"][name] = entry
+            self.location.write_atomic(_dumps(self._manifest), MANIFEST)
 
     def _update_layer(self, domain: str, layer: str, entry: dict[str, Any] | None) -> None:
         self._update_manifest(domain, entry, layer=layer)
@@ -182,12 +188,16 @@ class Store:
         return DomainWriter.begin(self, name, spec, overwrite=overwrite)
 
     def remove_domain(self, name: str) -> None:
-        """Uncommit (manifest first), then delete a domain's arrays, table and staging."""
-        self._update_manifest(name, None)
+        """Uncommit (manifest first), then delete a domain's arrays, table and staging.
+
+        :class:`LeaseHeldError` when another live writer holds the domain's lease; a lease
+        of this process (a writer replacing the domain) is kept."""
         loc = self.location
+        check_staging_free(loc, "staging", name)
+        self._update_manifest(name, None)
         loc.remove("arrays.zarr", name)
         loc.remove("tables", f"{name}.parquet")
-        loc.remove("staging", name)
+        clear_staging(loc, "staging", name)
         loc.remove("reports", f"{name}.json")
         loc.remove("layers", name)
         loc.remove("layer-staging", name)
@@ -238,14 +248,8 @@ class Domain:
     @property
     def frames(self) -> pa.Table:
         """The frames table (row ``i`` describes array index ``i``)."""
-        if self._frames is None:
-            data = self.store.location.read_bytes(self.entry["table"])
-            if sha256_hex(data) != self.entry["table_sha256"]:
-                raise StoreError(
-                    f"{self.store.url}: table {self.entry['table']} does not match the sha256 "
-                    "in the manifest; the store was modified outside dstdata"
-                )
-            self._frames = pq.read_table(io.BytesIO(data))
+        if self._frames is None:  # CorruptStoreError when missing, edited or unparseable
+            self._frames = load_table(self)
         return self._frames
 
     def row(self, index: int) -> dict[str, Any]:
@@ -277,8 +281,7 @@ class Domain:
     def read(self, array_name: str, index: int) -> NDArray[Any]:
         """Array or layer ``array_name`` at frame ``index``, the whole canvas ``(H, W[, C])``."""
         self._check_index(index)
-        out: NDArray[Any] = self.array(array_name)[index]
-        return out
+        return read_plane(self, array_name, index)  # damage on disk → CorruptStoreError
 
     def read_frame(self, index: int) -> Frame:
         """Frame ``index`` rebuilt as a :class:`Frame`, cropped to its real size."""

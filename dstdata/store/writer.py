@@ -33,8 +33,10 @@ from numpy.typing import NDArray
 
 from dstdata.errors import ShapeError, StoreError, StoreExistsError, UsageError
 from dstdata.store._fs import sha256_hex
+from dstdata.store.arrowio import read_parquet, write_parquet
 from dstdata.store.codecs import DEFAULT_CODECS, check_codec, zarr_compressors
 from dstdata.store.layout import ARRAYS
+from dstdata.store.lock import acquire_lease, check_lease_ours, lease_parts, release_lease
 from dstdata.store.rows import frame_checksum, frame_row, link_neighbours
 from dstdata.store.schema import frames_schema
 from dstdata.types import Frame
@@ -117,6 +119,10 @@ class DomainWriter:
         loc = store.location
         if not name or "/" in name or name.startswith("."):
             raise UsageError(f"domain name {name!r}: expected a non-empty name without '/'")
+        acquire_lease(loc, lease_parts(name), what=f"domain {name!r}")  # one writer per domain
+        store.reload()  # what writers that held the lease before us committed
+        if name in store.domains and not overwrite:
+            release_lease(loc, "staging", name)  # refused below: leave no trace
         if name in store.domains:
             if not overwrite:
                 raise StoreExistsError(
@@ -301,19 +307,16 @@ class DomainWriter:
                 arr = group[name]
                 arr.resize((count, *arr.shape[1:]))
         loc = self.store.location
+        check_lease_ours(loc, lease_parts(self.name), what=f"domain {self.name!r}")
         parts = [
-            pq.read_table(
-                io.BytesIO(loc.read_bytes("staging", self.name, "shards", f"{i:06d}.parquet"))
-            )
+            read_parquet(loc.read_bytes("staging", self.name, "shards", f"{i:06d}.parquet"))
             for i in range(n_shards)
         ]
         table = link_neighbours(pa.concat_tables(parts).cast(self._schema))
         index = table.column("index").to_numpy()
         if not np.array_equal(index, np.arange(count)):
             raise StoreError(f"domain {self.name!r}: staged rows do not cover 0..n-1 in order")
-        buf = io.BytesIO()
-        pq.write_table(table, buf)
-        data = buf.getvalue()
+        data = write_parquet(table)
         table_path = f"tables/{self.name}.parquet"
         loc.write_atomic(data, table_path)
         report_path = None
