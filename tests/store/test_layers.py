@@ -214,7 +214,7 @@ def _layer_store(filled_store: Store) -> tuple[Domain, Path]:
 
 
 def test_validate_catches_a_changed_frame_only_under_deep(filled_store: Store) -> None:
-    d, root = _layer_store(filled_store)
+    _, root = _layer_store(filled_store)
     arr = zarr.open_group(root / "arrays.zarr", mode="r+")["fake/pred/a"]
     frame = arr[6]
     frame[0, 0] += 1
@@ -231,7 +231,7 @@ def test_validate_catches_a_changed_frame_only_under_deep(filled_store: Store) -
 
 
 def test_validate_catches_nan_in_a_float_layer(filled_store: Store) -> None:
-    d, root = _layer_store(filled_store)
+    _, root = _layer_store(filled_store)
     arr = zarr.open_group(root / "arrays.zarr", mode="r+")["fake/pred/a"]
     frame = arr[2]
     frame[3, 4] = np.nan
@@ -244,7 +244,7 @@ def test_validate_catches_nan_in_a_float_layer(filled_store: Store) -> None:
 
 
 def test_validate_catches_a_layer_of_the_wrong_shape(filled_store: Store) -> None:
-    d, root = _layer_store(filled_store)
+    _, root = _layer_store(filled_store)
     arr = zarr.open_group(root / "arrays.zarr", mode="r+")["fake/pred/a"]
     arr.resize((9, 24, 48))
     (f,) = validate_store(filled_store.url)
@@ -253,7 +253,7 @@ def test_validate_catches_a_layer_of_the_wrong_shape(filled_store: Store) -> Non
 
 
 def test_validate_catches_a_bad_manifest_entry_and_a_tampered_sidecar(filled_store: Store) -> None:
-    d, root = _layer_store(filled_store)
+    _, root = _layer_store(filled_store)
     side = root / "layers/fake/pred/a.json"
     side.write_text(side.read_text().replace('"report": null', '"report": 1'))
     (f,) = validate_store(filled_store.url, deep=True)
@@ -264,3 +264,25 @@ def test_validate_catches_a_bad_manifest_entry_and_a_tampered_sidecar(filled_sto
     found = validate_store(filled_store.url)
     assert [f.check for f in found] == ["manifest-schema"]
     assert "sidecar_sha256" in str(found[0].value)
+
+
+def test_fsspec_memory_store_and_shards_in_any_order(memory_url: str) -> None:
+    from dstdata.store import create_store, spec_for_frames, write_frames
+    from dstdata.testing import make_frames
+
+    frames = make_frames(6, size=(16, 8))
+    d = write_frames(
+        create_store(memory_url), "d", frames, spec=spec_for_frames(frames, shard_frames=4)
+    )
+    v = np.arange(6 * 8 * 16, dtype=np.uint16).reshape(6, 8, 16)
+    w = d.layer_writer("seg/instance", np.uint16, attrs={"x": 1})
+    w.write_shard(1, v[4:6])  # the last shard first, as a second worker would
+    assert w.pending_shards() == [0]
+    # a second writer (another process) sees the same plan and the committed shard
+    w2 = open_store(memory_url).domain("d").layer_writer("seg/instance", "uint16", attrs={"x": 1})
+    assert not w2.done and w2.pending_shards() == [0]
+    w2.write_shard(0, v[0:4])
+    d = w2.commit()
+    assert d.layers == ("seg/instance",)
+    assert np.array_equal(open_store(memory_url).domain("d").array("seg/instance")[:], v)
+    assert validate_store(memory_url, deep=True) == []
