@@ -154,7 +154,8 @@ def auto_masked_min(
     if noise:
         ident = [
             e + noise * torch.randn(e.shape, generator=generator, dtype=e.dtype,
-                                    device="cpu").to(e.device)
+                                    device=e.device if generator is None else generator.device
+                                    ).to(e.device)
             for e in ident
         ]
     values, argmin = min_reprojection([*ident, *reprojection])

@@ -219,6 +219,11 @@ def test_loss_terms_and_scales() -> None:
     sm = torch.stack([out[f"smoothness/{s}"] for s in range(4)])
     torch.testing.assert_close(out["photometric"], per.mean())
     torch.testing.assert_close(out["loss"], per.mean() + sm.mean())
+    # a (B, 1, H, W) valid mask is every frame's mask
+    assert sc.valid is not None
+    one = replace(sc, valid=sc.valid[:, 1]).loss()
+    every = replace(sc, valid=sc.valid[:, 1:2].expand(2, 3, 1, 16, 24)).loss()
+    assert torch.equal(one["loss"], every["loss"])
     # smoothness weighted 1e-3 / 2^s on that scale's own depth (no padding, no image edges)
     plain = replace(sc, images=torch.ones_like(sc.images), valid=None, motion=None).loss()
     for s, d in enumerate(sc.depths):
@@ -256,3 +261,25 @@ def test_bad_shapes_are_refused() -> None:
         replace(sc, poses={1: sc.poses[1]}).loss()
     with pytest.raises(ShapeError, match="ssim"):
         ssim(torch.zeros(1, 3, 4, 4), torch.zeros(1, 3, 4, 5))
+
+
+def test_samples_on_source_padding_are_not_candidates() -> None:
+    # identity poses: each source is sampled at the target's own pixels.  Source t+1 equals the
+    # target but is padding in block P1; both sources are padding in block P2; t−1 is the target
+    # plus a constant offset.  P1 is explained by t−1 only, P2 by nothing (left out).
+    g = torch.Generator().manual_seed(5)
+    b, h, w = 1, 12, 16
+    target = torch.rand(b, 3, h, w, generator=g) * 0.8
+    images = torch.stack([target + 0.1, target, target], dim=1)
+    valid = torch.ones(b, 3, 1, h, w)
+    valid[:, 2, :, 2:5, 3:7] = 0  # P1
+    valid[:, [0, 2], :, 7:10, 9:14] = 0  # P2
+    k = torch.eye(4)[None].clone()
+    k[0, 0, 0], k[0, 1, 1], k[0, 0, 2], k[0, 1, 2] = 10.0, 10.0, 7.5, 5.5
+    eye = torch.eye(4)[None]
+    out = self_supervised_loss([torch.full((b, 1, h, w), 0.5)], images, k, torch.linalg.inv(k),
+                               {-1: eye, 1: eye}, valid, automask=False, smoothness_weight=0.0)
+    n, p2 = h * w, 3 * 5
+    assert out["included"].item() == pytest.approx((n - p2) / n, abs=1e-7)
+    pe_prev = photometric_error(images[:, 0], target)[0, 0, 2:5, 3:7]
+    torch.testing.assert_close(out["photometric"], pe_prev.sum() / (n - p2))
