@@ -7,6 +7,13 @@ a parser builder and a function there):
   --out fit.json [--plot scatter.png]``
 * ``dsttrain evaluate --pred P.npz --gt G.npz [--scale fit.json | --median-scaling]
   [--crop garg|eigen|none] [--cap 80] --out metrics.json``
+* ``dsttrain train STORE --domains A,B --mode self|sup --out RUN [--split S] [--steps N |
+  --epochs E] [--size HxW] [--batch 4] [--lr 1e-4] [--lr-drop-epoch 15 --lr-drop 0.1]
+  [--motion-layer NAME] [--encoder-weights FILE] [--pose-encoder resnet18|mobilenetv2]
+  [--device cpu|cuda] [--workers N] [--seed S] [--resume]`` (see :mod:`dsttrain.train`;
+  also under ``torchrun``); exit status 130 when stopped by Ctrl-C (after a checkpoint)
+* ``dsttrain predict RUN STORE --domain D --into NAME [--checkpoint last|FILE] [--batch B]
+  [--device cpu|cuda] [--size HxW]`` → layer ``pred/NAME`` (see :mod:`dsttrain.predict`)
 
 Input format (until the store pipeline exists): an ``.npz`` with one 2-D array per image —
 predicted up-to-scale depth in ``P.npz``, GT depth in metres (``0`` = no measurement) in
@@ -190,6 +197,113 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _build_train(p: argparse.ArgumentParser) -> None:
+    p.add_argument("store", help="store path or URL")
+    p.add_argument("--domains", required=True, help="comma-separated domains to mix, e.g. A,B")
+    p.add_argument("--mode", choices=["self", "sup"], required=True,
+                   help="self-supervised (depth + pose) or supervised (depth on GT)")
+    p.add_argument("--out", required=True, metavar="RUN", help="run folder to write")
+    p.add_argument("--split", default=None, help="keep target frames of this split (default: "
+                   "every frame with both neighbours)")
+    length = p.add_mutually_exclusive_group()
+    length.add_argument("--steps", type=int, default=None, help="optimiser steps in all")
+    length.add_argument("--epochs", type=int, default=None, help="epochs (default 20)")
+    p.add_argument("--size", default=None, metavar="HxW",
+                   help="training size, multiples of 32 (default: the canvas)")
+    p.add_argument("--batch", type=int, default=4, help="samples per batch per process")
+    p.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate")
+    p.add_argument("--lr-drop-epoch", type=int, default=15, help="epoch where lr drops")
+    p.add_argument("--lr-drop", type=float, default=0.1, help="lr factor from then on")
+    p.add_argument("--motion-layer", default=None, metavar="NAME",
+                   help="array or layer whose non-zero pixels leave the losses")
+    p.add_argument("--encoder", choices=["mobilenetv2", "resnet18"], default="mobilenetv2",
+                   help="depth encoder")
+    p.add_argument("--encoder-weights", default=None, metavar="FILE",
+                   help="torchvision ImageNet .pth for the depth encoder")
+    p.add_argument("--pose-encoder", choices=["resnet18", "mobilenetv2"], default="resnet18")
+    p.add_argument("--pose-weights", default=None, metavar="FILE",
+                   help="torchvision ImageNet .pth for the pose encoder")
+    p.add_argument("--domain-weights", default=None, metavar="W1,W2",
+                   help="sampling proportions per domain (default: the shuffled union)")
+    p.add_argument("--max-depth", type=float, default=80.0, help="sup mode: metres at sigmoid 1")
+    p.add_argument("--no-augment", action="store_true", help="no colour jitter / flips")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--deterministic", action="store_true",
+                   help="torch.use_deterministic_algorithms(True)")
+    p.add_argument("--checkpoint-every", type=int, default=None, metavar="N",
+                   help="also checkpoint every N steps")
+    p.add_argument("--resume", action="store_true", help="continue RUN from its last.pt")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _csv_list(text: str, flag: str) -> list[str]:
+    items = [t.strip() for t in text.split(",")]
+    if not all(items):
+        raise UsageError(f"{flag} {text!r}: expected comma-separated names without blanks")
+    return items
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from dsttrain.config import TrainConfig, parse_size  # local: torch is slow to import
+    from dsttrain.train import train
+
+    weights = None
+    if args.domain_weights is not None:
+        try:
+            weights = tuple(float(w) for w in _csv_list(args.domain_weights, "--domain-weights"))
+        except ValueError:
+            raise UsageError(f"--domain-weights {args.domain_weights!r}: expected numbers, "
+                             "e.g. 1,1") from None
+    config = TrainConfig(
+        store=args.store, domains=tuple(_csv_list(args.domains, "--domains")), mode=args.mode,
+        out=args.out, split=args.split, steps=args.steps, epochs=args.epochs,
+        size=None if args.size is None else parse_size(args.size), batch=args.batch,
+        lr=args.lr, lr_drop_epoch=args.lr_drop_epoch, lr_drop=args.lr_drop,
+        motion_layer=args.motion_layer, encoder=args.encoder,
+        encoder_weights=args.encoder_weights, pose_encoder=args.pose_encoder,
+        pose_weights=args.pose_weights, max_depth=args.max_depth, domain_weights=weights,
+        augment=not args.no_augment, seed=args.seed, deterministic=args.deterministic,
+        device=args.device, workers=args.workers, checkpoint_every=args.checkpoint_every,
+    )
+    result = train(config, resume=args.resume, progress=not args.no_progress)
+    if result.checkpoint is not None:  # rank 0
+        loss = result.last.get("loss")
+        print(f"{'interrupted' if result.interrupted else 'finished'} at step {result.step} "
+              f"(epoch {result.epoch})" + ("" if loss is None else f", loss {loss:.4f}"))
+        print(f"wrote {result.checkpoint}")
+    return 130 if result.interrupted else 0
+
+
+def _build_predict(p: argparse.ArgumentParser) -> None:
+    p.add_argument("run", help="run folder written by dsttrain train")
+    p.add_argument("store", help="store path or URL")
+    p.add_argument("--domain", required=True, help="domain to predict")
+    p.add_argument("--into", required=True, metavar="NAME", help="writes layer pred/NAME")
+    p.add_argument("--checkpoint", default="last", help="last, or a checkpoint file")
+    p.add_argument("--batch", type=int, default=8, help="frames per forward pass")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--size", default=None, metavar="HxW",
+                   help="network input size (default: the run's training size)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing layer")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _cmd_predict(args: argparse.Namespace) -> int:
+    from dsttrain.config import parse_size  # local: torch is slow to import
+    from dsttrain.predict import predict
+
+    result = predict(args.run, args.store, args.domain, args.into, checkpoint=args.checkpoint,
+                     batch=args.batch, device=args.device,
+                     size=None if args.size is None else parse_size(args.size),
+                     overwrite=args.overwrite, progress=not args.no_progress)
+    a = result.attrs
+    print(f"wrote layer {result.name} of {args.domain} ({len(result.domain)} frames, "
+          f"{a['unit']}, checkpoint {a['checkpoint']} step {a['step']})")
+    return 0
+
+
 Builder = Callable[[argparse.ArgumentParser], None]
 Command = Callable[[argparse.Namespace], int]
 
@@ -197,8 +311,12 @@ COMMANDS: dict[str, tuple[str, Builder, Command]] = {
     "fit-scale": ("fit G_dscale (GT on predicted depth) over a split", _build_fit_scale,
                   _cmd_fit_scale),
     "evaluate": ("depth metrics of predictions against GT", _build_evaluate, _cmd_evaluate),
+    "train": ("train depth (and pose) networks on mixed store domains", _build_train,
+              _cmd_train),
+    "predict": ("write a run's depth predictions into the store as layer pred/NAME",
+                _build_predict, _cmd_predict),
 }
-"""name → (help, argument builder, handler); add train / predict here."""
+"""name → (help, argument builder, handler)."""
 
 
 def _parser() -> argparse.ArgumentParser:

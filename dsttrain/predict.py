@@ -1,0 +1,178 @@
+"""Depth predictions of a trained run written into the store: ``dsttrain predict``.
+
+:func:`predict` runs the depth network of a run's checkpoint over every frame of a domain and
+writes the layer ``pred/<into>`` (float16, ``(N, H, W)`` at the domain's canvas size) through
+:func:`dstdata.store.layers.write_layer` (shard by shard, resumable, idempotent):
+
+* each canvas image is resized to the run's training size ``(H, W)`` exactly as
+  :class:`~dsttrain.data.TripletDataset` resizes training samples (bilinear,
+  ``align_corners=False``, antialiased when shrinking), the network (eval mode) gives its
+  full-resolution output, which is resized back to the canvas **bilinearly**
+  (``align_corners=False``);
+* a ``self`` run stores that output as is: up-to-scale depth in (0, 1) (scale it with
+  ``G_dscale``); a ``sup`` run stores metres, ``max_depth · sigmoid``;
+* pixels outside the frame's ``valid`` mask (canvas padding), or outside its real size when
+  the domain has no ``valid`` array, are 0 ("no value").
+
+The layer's attrs record ``producer`` (``dsttrain predict``), ``run`` (the run folder),
+``checkpoint`` and ``checkpoint_sha256``, ``step``, ``mode``, ``unit``, ``size`` (the network
+input ``[H, W]``), ``resize``, ``encoder``, ``max_depth`` and the run's ``domains``.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from numpy.typing import NDArray
+
+from dstdata.errors import UsageError
+from dstdata.store import Domain, open_store
+from dstdata.store.layers import check_layer_name, write_layer
+from dsttrain.checkpoint import file_sha256, load_checkpoint, resolve_checkpoint
+from dsttrain.config import TrainConfig
+from dsttrain.data import _resize_rgb
+from dsttrain.nets import DepthNet
+from dsttrain.train import resolve_device
+
+__all__ = ["PRODUCER", "PredictResult", "load_depth_net", "predict", "predict_images"]
+
+PRODUCER = "dsttrain predict"
+RESIZE_NOTE = ("network at the training size; its output resized to the canvas bilinearly "
+               "(align_corners=False); 0 outside valid")
+
+
+@dataclass(frozen=True)
+class PredictResult:
+    """The written layer's ``name`` on ``domain`` (a fresh :class:`Domain`) and its attrs."""
+
+    domain: Domain
+    name: str
+    attrs: dict[str, Any]
+
+
+def load_depth_net(run: str | os.PathLike[str], checkpoint: str = "last",
+                   ) -> tuple[DepthNet, TrainConfig, Path, dict[str, Any]]:
+    """The run's depth network (eval mode, CPU) with the checkpoint's weights; also returns
+    the run's config, the checkpoint path and the checkpoint dict."""
+    config = TrainConfig.load(run)
+    path = resolve_checkpoint(run, checkpoint)
+    state = load_checkpoint(path)
+    net = DepthNet(config.encoder)
+    models = state.get("models", {})
+    if "depth" not in models:
+        raise UsageError(f"{path}: holds no depth network (networks {sorted(models)})")
+    net.load_state_dict(models["depth"])
+    return net.eval(), config, path, state
+
+
+def predict_images(net: DepthNet, images: NDArray[np.uint8], size: tuple[int, int], *,
+                   device: torch.device, max_depth: float | None = None) -> NDArray[np.float32]:
+    """Depth of ``images`` ``(B, Hc, Wc, 3)`` uint8 at their own size ``(B, Hc, Wc)``:
+    network at ``size`` ``(H, W)``, output resized back bilinearly; times ``max_depth``
+    when given (a ``sup`` run's metres)."""
+    hc, wc = images.shape[1:3]
+    x = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float().div_(255.0)
+    if (hc, wc) != tuple(size):
+        x = _resize_rgb(x, size)
+    with torch.inference_mode():
+        d = net(x.to(device))[0]
+        if d.shape[-2:] != (hc, wc):
+            d = F.interpolate(d, size=(hc, wc), mode="bilinear", align_corners=False)
+        if max_depth is not None:
+            d = d * max_depth
+    out: NDArray[np.float32] = d[:, 0].float().cpu().numpy()
+    return out
+
+
+def _valid(domain: Domain, index: int) -> NDArray[np.bool_]:
+    wc, hc = domain.canvas_size
+    if "valid" in domain.array_names:
+        return np.asarray(domain.read("valid", index)) > 0
+    row = domain.row(index)
+    mask = np.zeros((hc, wc), dtype=bool)
+    mask[: int(row["height"]), : int(row["width"])] = True
+    return mask
+
+
+def predict(
+    run: str | os.PathLike[str],
+    store: str | os.PathLike[str],
+    domain: str,
+    into: str,
+    *,
+    checkpoint: str = "last",
+    batch: int = 8,
+    device: str = "cpu",
+    size: tuple[int, int] | None = None,
+    overwrite: bool = False,
+    progress: bool = True,
+    on_frames: Callable[[int], None] | None = None,
+) -> PredictResult:
+    """Write layer ``pred/<into>`` of ``domain`` from the run's checkpoint (see the module
+    docstring); ``size`` overrides the network input size (default: the run's)."""
+    if batch < 1:
+        raise UsageError(f"--batch {batch}: expected a positive number of frames")
+    name = check_layer_name(into if into.startswith("pred/") else f"pred/{into}")
+    dev = resolve_device(device)
+    net, config, path, state = load_depth_net(run, checkpoint)
+    net.to(dev)
+    dom = open_store(store).domain(domain)
+    wc, hc = dom.canvas_size
+    net_size = size or config.size or (hc, wc)
+    if net_size[0] % 32 or net_size[1] % 32:
+        raise UsageError(f"network input {net_size[0]}x{net_size[1]} (HxW): both must be "
+                         "multiples of 32; pass --size HxW")
+    max_depth = config.max_depth if config.mode == "sup" else None
+    attrs = {
+        "producer": PRODUCER,
+        "run": str(Path(run).resolve()),
+        "checkpoint": path.name,
+        "checkpoint_sha256": file_sha256(path),
+        "step": int(state["step"]),
+        "mode": config.mode,
+        "unit": "metres" if config.mode == "sup" else "up-to-scale depth in (0, 1)",
+        "size": [int(net_size[0]), int(net_size[1])],
+        "resize": RESIZE_NOTE,
+        "encoder": config.encoder,
+        "max_depth": config.max_depth if config.mode == "sup" else None,
+        "domains": list(config.domains),
+    }
+
+    def compute(rng: range) -> NDArray[np.float16]:
+        block = np.zeros((len(rng), hc, wc), dtype=np.float16)
+        for start in range(0, len(rng), batch):
+            ids = list(rng)[start : start + batch]
+            images = np.stack([np.asarray(dom.read("image", i)) for i in ids])
+            depth = predict_images(net, images, net_size, device=dev, max_depth=max_depth)
+            for j, i in enumerate(ids):
+                depth[j][~_valid(dom, i)] = 0.0
+            block[start : start + len(ids)] = depth.astype(np.float16)
+        return block
+
+    bar: Any = None
+    tick = on_frames
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(dom), desc=f"predict {domain} → {name}", unit="frame",
+                   dynamic_ncols=True)
+
+        def tick(n: int) -> None:
+            bar.update(n)
+            if on_frames is not None:
+                on_frames(n)
+
+    try:
+        out = write_layer(dom, name, np.float16, compute, attrs=attrs, overwrite=overwrite,
+                          progress=tick)
+    finally:
+        if bar is not None:
+            bar.close()
+    return PredictResult(out, name, out.layer_info(name)["attrs"])
