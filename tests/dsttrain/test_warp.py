@@ -77,7 +77,7 @@ def test_pixel_centres_sample_exactly_and_half_pixels_blend() -> None:
                                rtol=0)
     # the last column lands at x = W − 0.5, the image's edge: border padding repeats it
     torch.testing.assert_close(half[..., -1], src[..., -1], atol=1e-6, rtol=0)
-    assert inside.all()
+    assert inside[..., :-1].all()  # (the last column sits on the edge itself)
     shift[0, 0, 3] = 0.6 / f  # now the last column falls off the image
     _, inside = reproject(src, depth, k, torch.linalg.inv(k), shift)
     assert inside[..., :-1].all() and not inside[..., -1].any()
