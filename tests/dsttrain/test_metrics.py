@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import math
+from fractions import Fraction
+
 import numpy as np
 import pytest
 
@@ -164,14 +167,57 @@ def test_garg_crop_at_the_five_kitti_sizes(size: tuple[int, int],
     assert mask[expected[0], expected[2]] and not mask[expected[0] - 1, expected[2]]
 
 
+# The published crops, as decimal strings: Garg (monodepth2 evaluate_depth.py, after Garg et
+# al. 2016) and Eigen ("found by trial and error to reproduce Eigen NIPS14", monodepth's
+# evaluate_kitti.py); both cast ``fraction × size`` to int.  They are the pixel crops of a
+# 370×1224 frame — rows 151:367 / 123:338, cols 44:1180 — rounded to 8 decimals.
+PUBLISHED = {
+    "garg": (("0.40810811", "0.99189189"), ("0.03594771", "0.96405229")),
+    "eigen": (("0.3324324", "0.91351351"), ("0.0359477", "0.96405229")),
+}
+
+
+def _published_crop(crop: str, h: int, w: int) -> tuple[int, int, int, int]:
+    """floor(fraction × size) in exact rational arithmetic (no float in the oracle)."""
+    (r0, r1), (c0, c1) = PUBLISHED[crop]
+    return (
+        math.floor(Fraction(r0) * h), math.floor(Fraction(r1) * h),
+        math.floor(Fraction(c0) * w), math.floor(Fraction(c1) * w),
+    )
+
+
+def test_published_fractions_are_the_370x1224_pixel_crops() -> None:
+    for (a, b), size in ((PUBLISHED["garg"][0], 370), (PUBLISHED["eigen"][0], 370),
+                         (PUBLISHED["garg"][1], 1224)):
+        assert abs(Fraction(a) * size - round(Fraction(a) * size)) < Fraction(1, 10**4)
+        assert abs(Fraction(b) * size - round(Fraction(b) * size)) < Fraction(1, 10**4)
+    assert [round(Fraction(f) * 370) for f in PUBLISHED["garg"][0]] == [151, 367]
+    assert [round(Fraction(f) * 370) for f in PUBLISHED["eigen"][0]] == [123, 338]
+    assert [round(Fraction(f) * 1224) for f in PUBLISHED["garg"][1]] == [44, 1180]
+
+
 @pytest.mark.parametrize("size", list(KITTI_GARG))
 def test_eigen_crop_at_the_five_kitti_sizes(size: tuple[int, int]) -> None:
     h, w = size
     rows, cols = eigen_crop(h, w)
-    assert (rows.start, rows.stop) == (int(0.3324324 * h), int(0.91351351 * h))
-    assert (cols.start, cols.stop) == (int(0.0359477 * w), int(0.96405229 * w))
+    assert (rows.start, rows.stop, cols.start, cols.stop) == _published_crop("eigen", h, w)
+    assert (rows.start, rows.stop, cols.start, cols.stop) != _published_crop("garg", h, w)
     assert rows.start < garg_crop(h, w)[0].start  # Eigen keeps more sky than Garg
     assert crop_mask(size, "none").all()
+
+
+@pytest.mark.parametrize("crop", ["garg", "eigen"])
+def test_crops_match_the_published_fractions_at_every_size(crop: str) -> None:
+    fn = garg_crop if crop == "garg" else eigen_crop
+    for h in range(1, 1300, 7):
+        for w in (1, 2, 100, 370, 1224, 1226, 1242, 1920, 2000 + h):
+            rows, cols = fn(h, w)
+            assert (rows.start, rows.stop, cols.start, cols.stop) == _published_crop(crop, h, w)
+    h, w = 376, 1241
+    mask = np.zeros((h, w), dtype=bool)
+    r0, r1, c0, c1 = _published_crop(crop, h, w)
+    mask[r0:r1, c0:c1] = True
+    np.testing.assert_array_equal(crop_mask((h, w), crop), mask)  # type: ignore[arg-type]
 
 
 def test_eigen_crop_at_the_common_size() -> None:

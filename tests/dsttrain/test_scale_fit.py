@@ -136,3 +136,78 @@ def test_scale_fit_round_trips_through_json() -> None:
     assert math.isnan(back.I_dscale[2])
     with pytest.raises(InvalidValueError, match="missing"):
         ScaleFit.from_dict({"G_dscale": 1.0})
+
+
+# -- quantile_error_bound against the truth, not its own formula ------------------------------
+
+
+def _population(n: int, seed: int = 11) -> tuple[np.ndarray, np.ndarray]:
+    """One 1×n "image": pred in [0.5, 2.5], GT ≈ 30·pred with 5 % noise, all valid."""
+    r = np.random.default_rng(seed)
+    x = r.uniform(0.5, 2.5, n)
+    y = np.clip(30 * x * (1 + r.normal(0, 0.05, n)), 1.0, 79.0)
+    return x[None, :], y[None, :]
+
+
+def test_origin_bound_holds_at_the_stated_probability_exactly() -> None:
+    """The median ratio of a uniform m-subsample has population rank R with
+    P(R ≤ r) = P(Hypergeom(N, r, m) ≥ (m+1)/2) — an exact, independent computation of how
+    often G_dscale leaves the 0.5 ± bound quantiles; it must be ≤ SUBSAMPLE_DELTA.  A
+    simulation through fit_scale (many seeds) must follow that same law."""
+    from scipy.stats import hypergeom
+
+    from dsttrain.scale import SUBSAMPLE_DELTA
+
+    n, m = 3000, 201
+    pred, gt = _population(n)
+    ratios = np.sort(gt[0] / pred[0])
+    fit = fit_scale(pred, gt, method="origin", max_points=m, seed=0, per_image=False)
+    b = fit.quantile_error_bound
+    assert fit.n_points_fitted == m and 0 < b < 0.5
+
+    k = (m + 1) // 2  # the sample median is the k-th smallest of the m drawn
+
+    def p_rank_at_most(r: int) -> float:
+        return float(hypergeom.sf(k - 1, n, r, m))
+
+    def p_outside(bound: float) -> float:
+        lo = math.ceil(n * (0.5 - bound)) - 1  # R ≤ lo  ⇔  R/N < 0.5 − bound
+        hi = math.floor(n * (0.5 + bound))  # R > hi  ⇔  R/N > 0.5 + bound
+        return p_rank_at_most(lo) + (1 - p_rank_at_most(hi))
+
+    assert p_outside(b) <= SUBSAMPLE_DELTA
+    # and not vacuous: twice the true miss rate is reached within 1.5× of the exact bound
+    assert p_outside(b / 1.5) > SUBSAMPLE_DELTA
+
+    # simulation: fit_scale's subsample is uniform, so its ranks follow the hypergeometric law
+    ranks = []
+    for seed in range(300):
+        g = fit_scale(pred, gt, method="origin", max_points=m, seed=seed, per_image=False)
+        ranks.append(int(np.searchsorted(ratios, g.G_dscale, side="right")))
+    q = np.array(ranks) / n
+    assert np.abs(q - 0.5).max() <= b
+    b_mid = 0.02  # where the exact miss rate is a sizeable fraction
+    want = p_outside(b_mid)
+    assert 0.2 < want < 0.8
+    assert np.mean(np.abs(q - 0.5) > b_mid) == pytest.approx(want, abs=0.1)
+
+
+def test_pairwise_bound_holds_in_simulation() -> None:
+    """Pairwise: the quantile of G_dscale among all N(N−1)/2 slopes of the full split, over
+    many subsample seeds, stays within the bound (the U-statistic Hoeffding bound is loose, so
+    none may leave it at 200 seeds)."""
+    n, m = 1500, 201
+    pred, gt = _population(n, seed=12)
+    x, y = pred[0], gt[0]
+    i, j = np.triu_indices(n, 1)
+    slopes = np.sort((y[j] - y[i]) / (x[j] - x[i]))
+    q = []
+    bound = math.nan
+    for seed in range(200):
+        fit = fit_scale(pred, gt, max_points=m, seed=seed, per_image=False)
+        bound = fit.quantile_error_bound
+        q.append(np.searchsorted(slopes, fit.G_dscale) / slopes.size)
+    dev = np.abs(np.array(q) - 0.5)
+    assert 0 < bound < 0.5
+    assert dev.max() <= bound
+    assert dev.std() > 0  # the seeds did draw different subsamples
