@@ -21,7 +21,7 @@ import zarr
 from dstdata.errors import DstDataError
 from dstdata.store._fs import StoreLocation, sha256_hex
 from dstdata.store.arrowio import read_parquet
-from dstdata.store.damage import fix_text, shard_file
+from dstdata.store.damage import fix_text, read_block, shard_file
 from dstdata.store.layers import incomplete_layers
 from dstdata.store.layout import ARRAYS
 from dstdata.store.rows import frame_checksum
@@ -488,26 +488,17 @@ def _read_blocks(
     blocks: dict[str, np.ndarray] = {}
     broken: set[int] = set()
     for name, arr in arrays.items():
-        try:
-            blocks[name] = arr[lo:hi]
-            continue
-        except Exception:  # every codec / shard-index / I/O failure; located below
-            pass
-        block = np.full((hi - lo, *arr.shape[1:]), arr.fill_value, dtype=arr.dtype)
-        for i in range(lo, hi):
-            try:
-                block[i - lo] = arr[i]
-            except Exception as e:
-                broken.add(i)
-                ctx.add(
-                    "corrupt",
-                    i,
-                    name,
-                    f"{type(e).__name__}: {e}",
-                    f"a chunk that decodes (shard file {shard_file(d, name, i, arr)})",
-                    fix=fix_text(d.store.url, d.name),
-                )
-        blocks[name] = block
+        blocks[name], bad = read_block(arr, lo, hi)
+        for i, error in bad.items():
+            broken.add(i)
+            ctx.add(
+                "corrupt",
+                i,
+                name,
+                error,
+                f"a chunk that decodes (shard file {shard_file(d, name, i, arr)})",
+                fix=fix_text(d.store.url, d.name),
+            )
     return blocks, broken
 
 

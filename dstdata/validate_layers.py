@@ -12,6 +12,7 @@ import numpy as np
 import zarr
 
 from dstdata.store._fs import sha256_hex
+from dstdata.store.damage import read_block, shard_file
 from dstdata.store.layers import ALLOWED_DTYPE_KINDS, LAYER_NAME, layer_kind
 from dstdata.store.rows import frame_checksum
 from dstdata.store.store import MANIFEST, Domain
@@ -94,9 +95,19 @@ def _check_layer(ctx: _Adds, d: Domain, name: str, *, deep: bool) -> None:
         return
     step = int(d.entry["shard_frames"])
     for lo in range(0, len(d), step):
-        block = arr[lo : min(lo + step, len(d))]
+        block, broken = read_block(arr, lo, min(lo + step, len(d)))
         for j in range(block.shape[0]):
             i = lo + j
+            if i in broken:  # a chunk that does not decode: named, and nothing more to check
+                ctx.add(
+                    "corrupt",
+                    i,
+                    name,
+                    broken[i],
+                    f"a chunk that decodes (shard file {shard_file(d, name, i, arr)})",
+                    fix=fix,
+                )
+                continue
             if dt.kind == "f":
                 bad = int((~np.isfinite(block[j])).sum())
                 if bad:

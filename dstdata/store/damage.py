@@ -30,6 +30,7 @@ __all__ = [
     "fix_text",
     "frame_name",
     "load_table",
+    "read_block",
     "read_plane",
     "shard_file",
 ]
@@ -141,6 +142,24 @@ def read_plane(domain: Domain, array_name: str, index: int) -> NDArray[Any]:
                     path=path,
                 )
     return out
+
+
+def read_block(arr: Any, lo: int, hi: int) -> tuple[NDArray[Any], dict[int, str]]:
+    """Frames ``lo:hi`` of the Zarr array ``arr`` (one shard, normally one read) and
+    ``{index: error}`` for the frames that do not decode (left at the fill value).  A shard
+    that fails as a whole is read again frame by frame, so one bad chunk costs one frame."""
+    try:
+        return arr[lo:hi], {}
+    except Exception:  # every codec / shard-index / I/O failure; located below
+        pass
+    block = np.full((hi - lo, *arr.shape[1:]), arr.fill_value, dtype=arr.dtype)
+    bad: dict[int, str] = {}
+    for i in range(lo, hi):
+        try:
+            block[i - lo] = arr[i]
+        except Exception as e:
+            bad[i] = f"{type(e).__name__}: {e}"
+    return block, bad
 
 
 def load_table(domain: Domain) -> pa.Table:

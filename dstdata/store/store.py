@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from dstdata import __version__
 from dstdata.errors import (
+    CorruptStoreError,
     DomainNotFoundError,
     IncompleteStoreError,
     StoreError,
@@ -67,7 +68,12 @@ class Store:
         try:
             manifest = json.loads(loc.read_bytes(MANIFEST))
         except json.JSONDecodeError as e:
-            raise StoreError(f"{loc.url}/{MANIFEST} is not valid JSON: {e}") from None
+            raise CorruptStoreError(
+                f"{loc.url}/{MANIFEST} is not valid JSON: {e}; it was edited or damaged outside "
+                "dstdata: restore it from a backup, or recreate the store",
+                store=loc.url,
+                path=MANIFEST,
+            ) from None
         parse_format_version(manifest, f"{loc.url}/{MANIFEST}")
         return cls(loc, manifest)
 
