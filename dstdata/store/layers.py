@@ -38,6 +38,14 @@ from dstdata.errors import (
 )
 from dstdata.store._fs import sha256_hex
 from dstdata.store.codecs import check_codec, zarr_compressors
+from dstdata.store.lock import (
+    acquire_lease,
+    check_lease_ours,
+    check_staging_free,
+    clear_staging,
+    lease_parts,
+    release_lease,
+)
 from dstdata.store.rows import frame_checksum
 
 if TYPE_CHECKING:
@@ -156,8 +164,33 @@ class LayerWriter:
     ) -> LayerWriter:
         check_layer_name(name)
         dt = _check_dtype(name, dtype)
-        domain.store.reload()  # another process may have committed layers since
-        domain = domain.store.domain(domain.name)
+        store, loc = domain.store, domain.store.location
+        staging = (LAYER_STAGING, domain.name, *name.split("/"))
+        what = f"layer {name!r} of domain {domain.name!r}"
+        store.reload()  # what other processes committed since
+        domain = store.domain(domain.name)
+        acquire_lease(loc, lease_parts(domain.name, name), what=what)  # one writer per layer
+        try:
+            return cls._begin(domain, name, dt, attrs, codec, overwrite, staging)
+        except BaseException:
+            release_lease(loc, *staging)  # refused: leave no trace (a resumable write stays)
+            _prune_empty(loc, *staging[:-1])
+            raise
+
+    @classmethod
+    def _begin(
+        cls,
+        domain: Domain,
+        name: str,
+        dt: np.dtype,
+        attrs: Mapping[str, Any],
+        codec: str | None,
+        overwrite: bool,
+        staging: tuple[str, ...],
+    ) -> LayerWriter:
+        store, loc = domain.store, domain.store.location
+        store.reload()  # what writers that held the lease before us committed
+        domain = store.domain(domain.name)
         w, h = domain.canvas_size
         plan = {
             "layer": name,
@@ -170,9 +203,10 @@ class LayerWriter:
             "canvas_height": h,
             "attrs": _jsonable(dict(attrs)),
         }
-        store, loc = domain.store, domain.store.location
         if name in domain.layers:
             if _same_plan(domain.layer_info(name), plan) and not overwrite:
+                release_lease(loc, *staging)  # nothing to do: leave no trace
+                _prune_empty(loc, *staging[:-1])
                 return cls(domain, name, plan, done=True)
             if not overwrite:
                 raise StoreExistsError(
@@ -181,7 +215,6 @@ class LayerWriter:
                     "(overwrite=True) to replace it"
                 )
             domain = remove_layer(domain, name)
-        staging = (LAYER_STAGING, domain.name, *name.split("/"))
         plan_path = (*staging, "plan.json")
         if loc.exists(*plan_path):
             old = json.loads(loc.read_bytes(*plan_path))
@@ -193,7 +226,7 @@ class LayerWriter:
                         f"{domain.name!r} used a different plan (differs in {diff}); pass "
                         "--overwrite (overwrite=True) to start it again"
                     )
-                loc.remove(*staging)
+                clear_staging(loc, *staging)  # keeps our lease
         writer = cls(domain, name, plan, done=False)
         if not loc.exists(*plan_path):
             writer._create_array()
@@ -356,6 +389,11 @@ class LayerWriter:
                 f"{pending[:10]} ({len(pending)} of {self.n_shards}) are not written yet"
             )
         loc = self.domain.store.location
+        check_lease_ours(
+            loc,
+            lease_parts(self.domain.name, self.name),
+            what=f"layer {self.name!r} of domain {self.domain.name!r}",
+        )
         checksums: list[str] = []
         for shard in range(self.n_shards):
             part = json.loads(loc.read_bytes(*self._staging, "shards", f"{shard:06d}.json"))
@@ -473,11 +511,13 @@ def remove_layer(domain: Domain, name: str) -> Domain:
         raise UsageError(
             f"domain {domain.name!r} has no layer {name!r}; it has {list(domain.layers)}"
         )
+    staging = (LAYER_STAGING, domain.name, *name.split("/"))
+    check_staging_free(loc, *staging)  # another live writer's files are not ours to remove
     if name in domain.layers:
         store._update_layer(domain.name, name, None)
     loc.remove("arrays.zarr", domain.name, *name.split("/"))
     loc.remove(sidecar_path(domain.name, name))
-    loc.remove(LAYER_STAGING, domain.name, *name.split("/"))
+    clear_staging(loc, *staging)  # a writer replacing the layer keeps its lease
     _prune_empty(loc, LAYER_STAGING, domain.name, name.split("/")[0])
     _prune_empty(loc, LAYER_SIDECARS, domain.name, name.split("/")[0])
     return store.domain(domain.name)

@@ -1,7 +1,9 @@
 """Child process for the layer SIGKILL test: writes layer pred/k shard by shard, announcing
-each.  The domain (24 frames, shards of 3) is written first when the store lacks it."""
+each.  The domain (24 frames, shards of 3) is written first when the store lacks it.  With
+``hold`` it takes the layer's lease and waits to be killed."""
 
 import sys
+import time
 
 import numpy as np
 
@@ -16,6 +18,9 @@ if "d" not in store.domains:
 domain = store.domain("d")
 values = np.random.default_rng(7).uniform(0, 80, (24, 16, 32)).astype(np.float16)
 writer = domain.layer_writer("pred/k", np.float16, attrs={"producer": "kill_layer_writer"})
+if sys.argv[2:] == ["hold"]:  # keep the layer's lease until killed
+    print("holding", flush=True)
+    time.sleep(120)
 for shard in writer.pending_shards():
     print(f"start {shard}", flush=True)
     writer.write_shard(

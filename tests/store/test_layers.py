@@ -286,3 +286,22 @@ def test_fsspec_memory_store_and_shards_in_any_order(memory_url: str) -> None:
     assert d.layers == ("seg/instance",)
     assert np.array_equal(open_store(memory_url).domain("d").array("seg/instance")[:], v)
     assert validate_store(memory_url, deep=True) == []
+
+
+def test_a_live_writer_holds_the_layer_and_a_killed_one_is_taken_over(tmp_path: Path) -> None:
+    from dstdata.errors import LeaseHeldError
+
+    url = str(tmp_path / "s")
+    with subprocess.Popen(
+        [sys.executable, str(CHILD), url, "hold"], stdout=subprocess.PIPE, text=True
+    ) as proc:
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "holding"
+        d = open_store(url).domain("d")
+        with pytest.raises(LeaseHeldError, match="pred/k"):
+            d.layer_writer("pred/k", np.float16, attrs={"producer": "kill_layer_writer"})
+        with pytest.raises(LeaseHeldError):
+            d.remove_layer("pred/k")  # its files are not ours to delete
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    w = d.layer_writer("pred/k", np.float16, attrs={"producer": "kill_layer_writer"})
+    assert w.pending_shards() == list(range(8))  # the dead writer's stale lease is taken over
