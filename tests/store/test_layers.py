@@ -178,10 +178,24 @@ def _kill_after(url: str, line: str) -> None:
     assert proc.returncode == -signal.SIGKILL
 
 
+def _uninterrupted(url: str) -> None:
+    """What kill_layer_writer.py writes, in this process and without a kill."""
+    from dstdata.store import create_store, spec_for_frames, write_frames
+    from dstdata.testing import make_frames
+
+    frames = make_frames(24, sequences=3, size=(32, 16))
+    d = write_frames(create_store(url), "d", frames, spec=spec_for_frames(frames, shard_frames=3))
+    values = np.random.default_rng(7).uniform(0, 80, (24, 16, 32)).astype(np.float16)
+    w = d.layer_writer("pred/k", np.float16, attrs={"producer": "kill_layer_writer"})
+    for shard in w.pending_shards():
+        w.write_shard(shard, values[w.shard_range(shard).start : w.shard_range(shard).stop])
+    w.commit({"frames": 24})
+
+
 @pytest.mark.parametrize("kill_at", ["start 4"])  # after shards 0..3 committed
 def test_sigkill_mid_layer_then_resume_equals_uninterrupted(tmp_path: Path, kill_at: str) -> None:
     ref, url = str(tmp_path / "ref"), str(tmp_path / "killed")
-    subprocess.run([sys.executable, str(CHILD), ref], check=True, capture_output=True)
+    _uninterrupted(ref)
     _kill_after(url, kill_at)
     d = open_store(url).domain("d")
     assert d.layers == ()  # not committed: the manifest does not list it
