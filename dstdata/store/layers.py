@@ -205,7 +205,9 @@ class LayerWriter:
         }
         if name in domain.layers:
             if _same_plan(domain.layer_info(name), plan) and not overwrite:
-                release_lease(loc, *staging)  # nothing to do: leave no trace
+                # nothing to do; staging left by a writer killed right after its commit goes
+                clear_staging(loc, *staging)
+                release_lease(loc, *staging)
                 _prune_empty(loc, *staging[:-1])
                 return cls(domain, name, plan, done=True)
             if not overwrite:
@@ -464,12 +466,18 @@ def read_sidecar(domain: Domain, name: str) -> dict[str, Any]:
 
 
 def incomplete_layers(store: Store) -> list[tuple[str, str, int, int | None]]:
-    """Layer writes in progress: ``(domain, layer, shards committed, shards planned)``."""
+    """Layer writes in progress: ``(domain, layer, shards committed, shards planned)``.
+
+    Staging left by a writer killed between its commit and the removal of its staging is not
+    listed: the layer is complete, and the next writer of it removes that staging."""
     loc = store.location
     out: list[tuple[str, str, int, int | None]] = []
     for dom in loc.listdir(LAYER_STAGING):
+        committed = store.manifest["domains"].get(dom, {}).get("layers", {})
         for kind in loc.listdir(LAYER_STAGING, dom):
             for leaf in loc.listdir(LAYER_STAGING, dom, kind):
+                if f"{kind}/{leaf}" in committed:
+                    continue
                 parts = (LAYER_STAGING, dom, kind, leaf)
                 done = len([n for n in loc.listdir(*parts, "shards") if n.endswith(".json")])
                 total: int | None = None

@@ -319,3 +319,13 @@ def test_a_live_writer_holds_the_layer_and_a_killed_one_is_taken_over(tmp_path: 
         proc.wait()
     w = d.layer_writer("pred/k", np.float16, attrs={"producer": "kill_layer_writer"})
     assert w.pending_shards() == list(range(8))  # the dead writer's stale lease is taken over
+
+
+def test_staging_left_after_a_commit_is_not_incomplete_and_is_cleaned(filled_store: Store) -> None:
+    d = _write(filled_store.domain("fake"), _values(filled_store.domain("fake")))
+    left = Path(filled_store.url) / "layer-staging/fake/pred/a"
+    (left / "shards").mkdir(parents=True)  # as if killed after the manifest, before cleanup
+    (left / "plan.json").write_text("{}")
+    assert validate_store(filled_store.url, deep=True) == []
+    assert d.layer_writer("pred/a", np.float16, attrs=ATTRS).done
+    assert not (Path(filled_store.url) / "layer-staging").exists()
