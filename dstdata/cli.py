@@ -440,6 +440,48 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 1 if errors else 0
 
 
+# -- repair -------------------------------------------------------------------------------
+def _add_repair(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "repair",
+        help="re-derive the frames validate --deep finds damaged, shard by shard, from the "
+        "dataset (native) or the source domain (derived)",
+    )
+    p.add_argument("store", help="store path or fsspec URL")
+    p.add_argument("--domain", required=True, help="the domain to repair")
+    p.add_argument("--root", help="the dataset's root, when it moved since the ingest")
+    p.set_defaults(handler=_cmd_repair)
+
+
+def _cmd_repair(args: argparse.Namespace) -> int:
+    from dstdata.repair import repair_domain
+    from dstdata.store import open_store
+
+    store = open_store(args.store)
+    n = len(store.domain(args.domain))
+    res = repair_domain(
+        store, args.domain, root=args.root, progress=_progress(n, f"repair {args.domain}")
+    )
+    if res.shards:
+        print(
+            f"domain {res.domain}: re-derived {len(res.frames)} frame(s) in "
+            f"{len(res.shards)} shard(s) (frames {res.frames}, shards {res.shards})"
+        )
+    else:
+        print(f"domain {res.domain}: no damaged frames")
+    for layer, producer in res.layers.items():
+        print(
+            f"layer {layer}: damaged; layers are not re-derived: remove it (dstdata layers "
+            f"remove {args.store} --domain {res.domain} --name {layer}) and recompute it with "
+            f"its producer ({producer})"
+        )
+    for f in res.remaining:
+        print(f)
+    clean = not res.remaining and not res.layers
+    print("validate --deep: clean" if clean else f"validate --deep: {len(res.remaining)} error(s)")
+    return 0 if clean else 1
+
+
 # -- lease --------------------------------------------------------------------------------
 def _add_lease(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("lease", help="show or break the leases of domain writes in progress")
@@ -492,6 +534,7 @@ COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_ingest,
     _add_layers,
     _add_lease,
+    _add_repair,
     _add_show,
     _add_validate,
     _add_synth,

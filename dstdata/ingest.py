@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from dstdata.errors import DstDataError, SourceError, UsageError
+from dstdata.repair import source_provenance
 from dstdata.sources.base import FrameRef, Source
 from dstdata.store import DomainSpec, Store
 from dstdata.types import Frame
@@ -54,7 +55,8 @@ def plan_spec(source: Source, refs: Sequence[FrameRef], *, shard_frames: int) ->
     digest = hashlib.sha256()
     for r in refs:
         digest.update(json.dumps([r.sequence, r.frame_key, r.camera, list(r.files)]).encode())
-    attrs = {**source.domain_attrs(), "source": source.name, "plan_sha256": digest.hexdigest()}
+    attrs = {**source.domain_attrs(), "source": source.name, "plan_sha256": digest.hexdigest(),
+             **source_provenance(source)}  # root + options: what `dstdata repair` reopens
     return DomainSpec(
         n_frames=len(refs),
         canvas_width=max(r.width for r in refs),
