@@ -6,7 +6,7 @@ Layout of one sequence (a scene × variation, e.g. ``Scene01/clone``)::
     <depth root>/SceneXX/<variation>/frames/depth/Camera_{0,1}/depth_00000.png
     <class root>/SceneXX/<variation>/frames/classSegmentation/Camera_{0,1}/classgt_00000.png
     <inst root>/SceneXX/<variation>/frames/instanceSegmentation/Camera_{0,1}/instancegt_00000.png
-    <textgt root>/SceneXX/<variation>/{intrinsic,extrinsic,colors}.txt
+    <textgt root>/SceneXX/<variation>/{intrinsic,extrinsic,colors,bbox}.txt
 
 Both root conventions are accepted: the **merged tree** (every ``<… root>`` is ``ROOT``) and
 **one root per modality**, i.e. ``ROOT`` holds the release's tarballs unpacked side by side
@@ -32,6 +32,10 @@ What is stored, per frame of the chosen camera:
   ignore); a colour missing from ``colors.txt`` is a :class:`CorruptFileError`;
 * instance: the 8-bit palette ``instancegt`` PNG's raw index (``trackID + 1``, 0 = none) as
   uint16;
+* motion (with the instance maps): ``bbox.txt``'s ``isMoving`` of each (frame, cameraID,
+  trackID) row painted on that track's instance pixels — 1 where the object moves in that
+  frame, 0 elsewhere; a track seen in ``instancegt`` without a ``bbox.txt`` row for the frame
+  and camera is a :class:`CorruptFileError` (field ``motion``);
 * timestamps: vKITTI2 has none, so frame index × 100 ms (10 Hz, the KITTI rate it clones);
 * camera height: :data:`CAMERA_HEIGHT_M` (the paper's 1.58 m; the extrinsics carry no ground).
 
@@ -68,8 +72,8 @@ from dstdata.sources.base import FrameRef, SourceOptions
 from dstdata.types import Frame, Intrinsics, Pose
 
 __all__ = ["CAMERAS", "CAMERA_HEIGHT_M", "CLASS_TO_TRAINID", "DEPTH_CAP_M", "DEPTH_SKY",
-           "FPS", "VARIATIONS", "VKitti2Source", "decode_classgt", "read_colors",
-           "read_extrinsics", "read_intrinsics"]
+           "FPS", "VARIATIONS", "VKitti2Source", "decode_classgt", "motion_plane", "read_bbox",
+           "read_colors", "read_extrinsics", "read_intrinsics"]
 
 log = logging.getLogger(__name__)
 
@@ -103,7 +107,11 @@ _HEADERS = {
     "intrinsic.txt": "frame cameraID K[0,0] K[1,1] K[0,2] K[1,2]",
     "extrinsic.txt": "frame cameraID r1,1 r1,2 r1,3 t1 r2,1 r2,2 r2,3 t2 r3,1 r3,2 r3,3 t3 0 0 0 1",
     "colors.txt": "Category r g b",
+    "bbox.txt": "frame cameraID trackID left right top bottom number_pixels truncation_ratio "
+                "occupancy_ratio isMoving",
 }
+_BBOX_COLUMNS = 11
+_MOVING_WORDS = {"true": True, "1": True, "false": False, "0": False}
 _K_FIELDS = ("K[0,0]", "K[1,1]", "K[0,2]", "K[1,2]")
 #: modality folder under ``frames/`` → file name prefix and extension.
 _MODALITIES = {"rgb": ("rgb", ".jpg"), "depth": ("depth", ".png"),
@@ -310,6 +318,81 @@ def read_instance(path: Path, *, frame: str, size: tuple[int, int]) -> NDArray[n
     return arr.astype(np.uint16)
 
 
+#: A parsed ``bbox.txt``: (frame, cameraID) → {trackID: isMoving}, or what is wrong with the
+#: rows of that frame and camera (``line n: …``).
+MovingRows = dict[tuple[int, int], dict[int, bool] | str]
+
+
+def read_bbox(path: Path, *, frame: str | None = None) -> MovingRows:
+    """``bbox.txt`` (header ``frame cameraID trackID left right top bottom number_pixels
+    truncation_ratio occupancy_ratio isMoving``) → (frame, cameraID) → {trackID: isMoving}.
+
+    ``isMoving`` is ``True``/``False`` in the release (``1``/``0`` accepted).  A malformed row,
+    or two rows of one (frame, cameraID, trackID) that disagree, becomes the error of its
+    (frame, cameraID), raised when that frame is loaded (so ``--on-error skip`` drops only
+    it); a missing file or header is a :class:`CorruptFileError`/:class:`MissingFileError`
+    at once."""
+    lines = _text_lines(path, frame, "motion")
+    header = _HEADERS["bbox.txt"]
+    if not lines or " ".join(lines[0].split()) != header:
+        got = lines[0][:60] if lines else "an empty file"
+        raise CorruptFileError(f"{where(path, frame, 'motion')}: line 1 (header) is {got!r}, "
+                               f"expected {header!r}")
+    rows: MovingRows = {}
+    for n, line in enumerate(lines[1:], start=2):
+        parts = line.split()
+        if not parts:
+            continue
+        try:
+            key = (int(parts[0]), int(parts[1]))
+        except (ValueError, IndexError):
+            raise CorruptFileError(
+                f"{where(path, frame, 'motion')}: line {n} {line.strip()[:60]!r} does not "
+                "start with 'frame cameraID' integers") from None
+        if isinstance(rows.get(key), str):
+            continue
+        moving = _MOVING_WORDS.get(parts[-1].lower()) if len(parts) == _BBOX_COLUMNS else None
+        try:
+            track = int(parts[2])
+            if track < 0:
+                raise ValueError
+        except (ValueError, IndexError):
+            track = -1
+        if moving is None or track < 0:
+            rows[key] = (f"line {n} {line.strip()[:80]!r} is malformed; expected {_BBOX_COLUMNS} "
+                         f"columns ({header!r}) with a trackID ≥ 0 and isMoving True or False")
+            continue
+        tracks = rows.setdefault(key, {})
+        assert isinstance(tracks, dict)
+        if tracks.get(track, moving) != moving:
+            rows[key] = (f"line {n}: frame {key[0]} camera {key[1]} track {track} has rows "
+                         "with isMoving True and False; expected one value")
+            continue
+        tracks[track] = moving
+    return rows
+
+
+def motion_plane(instance: NDArray[np.uint16], moving: dict[int, bool], *, path: Path,
+                 frame: str) -> NDArray[np.uint8]:
+    """``(H, W)`` uint8: 1 on the pixels of tracks that move (``instance`` = trackID + 1),
+    0 elsewhere.  A track in ``instance`` that ``moving`` (the frame's ``bbox.txt`` rows)
+    does not list is a :class:`CorruptFileError` naming it and its pixel count."""
+    ids, counts = np.unique(instance[instance > 0], return_counts=True)
+    unknown = [(int(i) - 1, int(c)) for i, c in zip(ids, counts, strict=True)
+               if int(i) - 1 not in moving]
+    if unknown:
+        listed = ", ".join(f"track {t} ({c} px)" for t, c in unknown[:5])
+        raise CorruptFileError(
+            f"{where(path, frame, 'motion')}: instancegt shows {listed} but bbox.txt has no "
+            "row for it in this frame and camera; expected one row per visible track "
+            f"(bbox.txt lists tracks {sorted(moving)})")
+    lut = np.zeros(int(ids.max()) + 1 if ids.size else 1, dtype=np.uint8)
+    for i in ids:
+        lut[i] = 1 if moving[int(i) - 1] else 0
+    out: NDArray[np.uint8] = lut[instance]
+    return out
+
+
 # ------------------------------------------------------------------------------ layout
 
 
@@ -406,6 +489,8 @@ class VKitti2Source:
         out = ["image"]
         out += [a for m, a in (("depth", "depth"), ("classSegmentation", "semantic"),
                                ("instanceSegmentation", "instance")) if have[m] is not None]
+        if have["instanceSegmentation"] is not None:
+            out.append("motion")  # bbox.txt's isMoving on the instance pixels
         return tuple(sorted(out))
 
     def _base(self, modality: str) -> Path:
@@ -473,8 +558,10 @@ class VKitti2Source:
         for modality, (prefix, ext) in _MODALITIES.items():
             if modality != "rgb" and self.layout.roots[modality] is not None:
                 inner[modality] = f"{seq}/frames/{modality}/{cam}/{prefix}_{digits}{ext}"
-        for name in ("intrinsic.txt", "extrinsic.txt", "colors.txt"):
-            if name != "colors.txt" or "classSegmentation" in inner:
+        for name, needs in (("intrinsic.txt", "rgb"), ("extrinsic.txt", "rgb"),
+                            ("colors.txt", "classSegmentation"),
+                            ("bbox.txt", "instanceSegmentation")):
+            if needs in inner:
                 inner[name] = f"{seq}/{name}"
         files = tuple(self._rel("textgt" if k.endswith(".txt") else k, v)
                       for k, v in inner.items())
@@ -520,16 +607,17 @@ class VKitti2Source:
             depth = np.where(raw == DEPTH_SKY, np.float32(0.0),
                              raw.astype(np.float32) / np.float32(_CM_PER_M))
         semantic = self._semantic(inner, name, size)
-        instance = None
+        instance = motion = None
         if "instanceSegmentation" in inner:
             instance = read_instance(self._path("instanceSegmentation",
                                                 inner["instanceSegmentation"], name, "instance"),
                                      frame=name, size=size)
+            motion = self._motion(inner, instance, p["index"], p["cam"], name)
         return Frame(
             image=image, intrinsics=k, dataset=DATASET, sequence=ref.sequence,
             frame_key=ref.frame_key, camera=ref.camera, timestamp_us=ref.timestamp_us,
             depth=depth, depth_kind="none" if depth is None else "dense", semantic=semantic,
-            instance=instance, world_T_camera=pose, camera_height_m=CAMERA_HEIGHT_M,
+            instance=instance, motion=motion, world_T_camera=pose, camera_height_m=CAMERA_HEIGHT_M,
             split=ref.split, source_files=ref.files,
         )
 
@@ -544,6 +632,16 @@ class VKitti2Source:
         except CorruptFileError as e:  # read_rgb names the field "image"
             raise CorruptFileError(str(e).replace("field image", "field semantic")) from None
         return decode_classgt(rgb, colours, path=path, frame=name)
+
+    def _motion(self, inner: dict[str, str], instance: NDArray[np.uint16], index: int,
+                cam: int, name: str) -> NDArray[np.uint8]:
+        """1 on the pixels of the tracks ``bbox.txt`` marks ``isMoving`` in this frame."""
+        path = self._path("textgt", inner["bbox.txt"], name, "motion")
+        rows: MovingRows = self._parsed(inner["bbox.txt"], read_bbox, name, "motion")
+        got = rows.get((index, cam), {})
+        if isinstance(got, str):
+            raise CorruptFileError(f"{where(path, name, 'motion')}: {got}")
+        return motion_plane(instance, got, path=path, frame=name)
 
     def domain_attrs(self) -> dict[str, Any]:
         """``dataset``, ``camera``, layout, variations, depth encoding and cap, class mapping,
@@ -563,6 +661,7 @@ class VKitti2Source:
             "semantic": "Cityscapes trainIds from colors.txt colours",
             "class_to_trainid": dict(CLASS_TO_TRAINID),
             "instance": "instancegt value = trackID + 1, 0 = none",
+            "motion": "1 on the instance pixels of tracks bbox.txt marks isMoving in the frame",
             "world_frame": "vKITTI2 extrinsic.txt world (y down), as given",
             "timestamps": f"frame index / {FPS:g} Hz (vKITTI2 ships none)",
             "camera_height_m": CAMERA_HEIGHT_M,

@@ -112,7 +112,7 @@ def test_plan_cameras_variations_timestamps_and_options(tree: Tree) -> None:
     with pytest.raises(UsageError, match=r"variations \['fog'\] are not under"):
         src(tree.root, split="clone,fog").plan()
     s = src(tree.root)
-    assert s.arrays == ("depth", "image", "instance", "semantic")
+    assert s.arrays == ("depth", "image", "instance", "motion", "semantic")
     attrs = s.domain_attrs()
     assert (attrs["layout"], attrs["depth_cap_m"], attrs["camera_height_m"]) == (
         "merged", SKY_M, CAMERA_HEIGHT_M)
@@ -196,6 +196,89 @@ def test_stereo_poses_and_the_y_down_world(tree: Tree) -> None:
             c0_T_c1 = np.linalg.inv(w_T_c) @ w_T_c1
             assert np.allclose(c0_T_c1[:3, :3], np.eye(3), atol=1e-9)
             assert np.allclose(c0_T_c1[:3, 3], [BASELINE_M, 0, 0], atol=1e-6)
+
+
+def test_stored_motion_marks_exactly_the_objects_that_move(tree: Tree) -> None:
+    """``motion`` = bbox.txt's isMoving on the instance pixels = the world's moving vehicles
+    (checked against the recording's own instance ids and moving flags, not the reader's)."""
+    d = tree.store.domain("vk")
+    moving_px = static_px = 0
+    for row in d.frames.to_pylist():
+        fr = tree.recs[row["sequence"]].frames[int(row["frame_key"])]
+        cr = fr.cameras[row["camera"]]
+        ids = [i for i, m in fr.moving.items() if m]
+        want = np.isin(cr.instance, ids).astype(np.uint8)
+        got = d.read("motion", row["index"])
+        assert got.dtype == np.uint8 and np.array_equal(got, want)
+        moving_px += int(want.sum())
+        static_px += int(((cr.instance > 0) & (want == 0)).sum())
+    assert moving_px > 0 and static_px > 0  # both kinds are seen, so the test can fail
+    assert "bbox.txt" in d.frames.to_pylist()[0]["source_files"][-1]
+
+
+def _bbox_rows(root: Path, seq: str) -> tuple[Path, list[str]]:
+    path = root / seq / "bbox.txt"
+    return path, path.read_text().splitlines()
+
+
+def test_is_moving_is_read_per_track_and_frame(tree: Tree, damaged: Path) -> None:
+    path, lines = _bbox_rows(damaged, SEQS[0])
+    # a track that stands still in frame 1 (camera 0), marked moving in that frame only
+    (i, row) = next((j, ln) for j, ln in enumerate(lines[1:], 1)
+                    if ln.startswith("1 0 ") and ln.endswith("False"))
+    track = int(row.split()[2])
+    lines[i] = row[: -len("False")] + "True"
+    path.write_text("\n".join(lines) + "\n")
+    f1, f0 = load(damaged, SEQS[0], 1), load(damaged, SEQS[0], 0)
+    before = load(tree.root, SEQS[0], 1)
+    assert f1.motion is not None and before.motion is not None and f0.motion is not None
+    assert np.array_equal(f1.motion, before.motion | (f1.instance == track + 1))
+    assert int((f1.motion - before.motion).sum()) == int((f1.instance == track + 1).sum()) > 0
+    assert np.array_equal(f0.motion, load(tree.root, SEQS[0], 0).motion)  # other frames kept
+    if (f0.instance == track + 1).any():
+        assert not f0.motion[f0.instance == track + 1].any()
+
+
+@pytest.mark.parametrize("damage", ["row missing", "bad isMoving", "conflicting rows",
+                                    "no bbox.txt"])
+def test_bad_bbox(damaged: Path, store: Store, damage: str) -> None:
+    path, lines = _bbox_rows(damaged, SEQS[1])
+    rows = [j for j, ln in enumerate(lines) if ln.startswith("2 0 ")]
+    assert rows, "frame 2 camera 0 shows vehicles"
+    error: type = CorruptFileError
+    if damage == "row missing":
+        track = int(lines[rows[0]].split()[2])
+        del lines[rows[0]]
+        says = f"instancegt shows track {track} ("
+    elif damage == "bad isMoving":
+        lines[rows[0]] = lines[rows[0]].rsplit(" ", 1)[0] + " maybe"
+        says = "is malformed; expected 11 columns"
+    elif damage == "conflicting rows":
+        flag = lines[rows[0]].rsplit(" ", 1)[1]
+        lines.append(lines[rows[0]].rsplit(" ", 1)[0] + (" True" if flag == "False" else " False"))
+        says = "has rows with isMoving True and False"
+    if damage == "no bbox.txt":
+        path.unlink()
+        error, says = MissingFileError, "file is missing"
+    else:
+        path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(error) as e:
+        load(damaged, SEQS[1], 2)
+    msg = str(e.value)
+    assert str(path) in msg and f"{name(SEQS[1], 2)}, field motion" in msg and says in msg
+    res = _skip(damaged, store)
+    skipped = [s["frame"] for s in res.skipped]
+    if damage == "no bbox.txt":  # every frame of that sequence needs it
+        assert skipped == [f"vkitti2/{SEQS[1]}/{i:05d}" for i in range(N)]
+    else:
+        assert skipped == [f"vkitti2/{SEQS[1]}/00002"]
+
+
+def test_bbox_header_checked(damaged: Path) -> None:
+    path, lines = _bbox_rows(damaged, SEQS[0])
+    path.write_text("\n".join(lines[1:]) + "\n")
+    with pytest.raises(CorruptFileError, match=r"field motion\): line 1 \(header\) is '0 0 "):
+        load(damaged, SEQS[0], 0)
 
 
 def test_default_cv2_flags_would_truncate_depth_but_the_reader_does_not(tree: Tree) -> None:
