@@ -1,6 +1,7 @@
 """KITTI ingest throughput next to the cost of only decoding the same files, in one run.
 
-Run: ``python bench/bench_ingest_kitti.py [--frames N] [--unique U] [--workers W ...]``.
+Run: ``python bench/bench_ingest_kitti.py [--frames N] [--unique U] [--workers W ...]
+[--codecs] [--tree DIR] [--profile]``.
 
 Writes a synthetic KITTI raw tree at the native 1242×375 (``U`` rendered frames repeated and
 re-timed to ``N`` frames of one drive, so the tree is quick to build; decoding cost does not
@@ -13,20 +14,30 @@ depend on the repetition), then times, on ``image_02``:
   store (calibration, projection + z-buffer, poses, checksums, Zarr shards, table), for each
   ``--workers`` count (``workers > 1`` includes starting the spawn pool, ~1–2 s).
 
-Prints frames/s for each and the ratio ingest/decode.  The figures go into the "KITTI ingest"
-section of ``docs/benchmarks.md``.
+Each row gives wall time and CPU time (this process's threads plus the worker processes), the
+ratio decode/ingest (wall), and the store's size against the source files the same frames
+were read from (every file in each frame's ``FrameRef.files``; the image array alone against
+the image PNGs).  ``--codecs`` adds ingests with other image/depth codecs (zstd-1,
+blosc-lz4-5, raw for RGB; zstd-1, blosc-zstd-3 for depth), ``--profile`` prints a cProfile
+summary of one 1-worker ingest.  The machine's load average is printed before and after: on
+a shared machine the wall figures are only comparable within one run.  The figures go into
+the "Write path" section of ``docs/benchmarks.md``.
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
 import dataclasses
 import os
 import platform
+import pstats
+import resource
 import shutil
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -34,7 +45,7 @@ import numpy as np
 from dstdata.ingest import ingest
 from dstdata.sources import SourceOptions
 from dstdata.sources.kitti import KittiSource
-from dstdata.store import create_store
+from dstdata.store import DomainWriter, create_store
 from dstdata.synth import SynthConfig, record
 from dstdata.synth.writers import kitti
 
@@ -53,10 +64,21 @@ def build_tree(out: Path, frames: int, unique: int) -> None:
     kitti.write([dataclasses.replace(rec, frames=tuple(out_frames))], out)
 
 
-def decode_only(source: KittiSource) -> float:
-    """Seconds to read every planned frame's image PNG and its depth file."""
+def cpu_now() -> float:
+    """CPU seconds of this process (all threads) plus its reaped children."""
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + kids.ru_utime + kids.ru_stime
+
+
+def load() -> str:
+    one, five, _ = os.getloadavg()
+    return f"load {one:.1f} (5 min {five:.1f})"
+
+
+def decode_only(source: KittiSource) -> tuple[float, float]:
+    """Wall and CPU seconds to read every planned frame's image PNG and its depth file."""
     refs = source.plan()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), cpu_now()
     for ref in refs:
         img = cv2.imread(str(source.root / ref.payload["image"]), cv2.IMREAD_COLOR)
         depth_file = source.root / ref.payload["depth_file"]
@@ -67,15 +89,29 @@ def decode_only(source: KittiSource) -> float:
             pts = cv2.imread(str(depth_file), cv2.IMREAD_UNCHANGED)
         if img is None or pts is None:
             raise SystemExit(f"cannot decode {ref.name}")
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, cpu_now() - c0
 
 
-def timed_ingest(source: KittiSource, workdir: Path, workers: int) -> float:
-    url = workdir / f"store-{workers}"
+def du(path: Path) -> int:
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+
+
+def source_bytes(source: KittiSource) -> tuple[int, int]:
+    """Bytes of every file the planned frames are read from, and of their image PNGs."""
+    files: set[str] = set()
+    images = 0
+    for ref in source.plan():
+        files.update(ref.files)
+        images += (source.root / ref.payload["image"]).stat().st_size
+    return sum((source.root / f).stat().st_size for f in files), images
+
+
+def timed_ingest(source: KittiSource, url: Path, workers: int,
+                 codecs: dict[str, str] | None = None) -> tuple[float, float]:
     shutil.rmtree(url, ignore_errors=True)
-    t0 = time.perf_counter()
-    ingest(source, create_store(url), "kitti", workers=workers)
-    return time.perf_counter() - t0
+    t0, c0 = time.perf_counter(), cpu_now()
+    ingest(source, create_store(url), "kitti", workers=workers, codecs=codecs)
+    return time.perf_counter() - t0, cpu_now() - c0
 
 
 def main() -> None:
@@ -83,31 +119,91 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--unique", type=int, default=4, help="rendered frames (repeated)")
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--codecs", action="store_true", help="also ingest with other codecs")
+    ap.add_argument("--profile", action="store_true", help="cProfile one 1-worker ingest")
+    ap.add_argument("--tree", type=Path, help="reuse (or build once) the KITTI tree here")
     args = ap.parse_args()
     print(f"python {platform.python_version()}, numpy {np.__version__}, opencv {cv2.__version__}"
-          f", {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}")
+          f", {os.cpu_count()} CPUs, {load()}")
     with tempfile.TemporaryDirectory(prefix="bench-kitti-") as tmp:
         work = Path(tmp)
-        t0 = time.perf_counter()
-        build_tree(work / "raw", args.frames, min(args.unique, args.frames))
-        print(f"tree: {args.frames} frames at 1242x375 written in {time.perf_counter() - t0:.1f} s")
+        raw = args.tree or work / "raw"
+        if not (raw / "done").exists():
+            t0 = time.perf_counter()
+            build_tree(raw, args.frames, min(args.unique, args.frames))
+            (raw / "done").write_text(str(args.frames))
+            print(f"tree: {args.frames} frames at 1242x375 written in "
+                  f"{time.perf_counter() - t0:.1f} s")
         n = args.frames
         # one untimed frame first: the store's one-time imports (pyarrow, pandas) are not
         # charged to the first timed row
-        ingest(KittiSource(work / "raw", SourceOptions()), create_store(work / "warm"), "kitti",
+        ingest(KittiSource(raw, SourceOptions()), create_store(work / "warm"), "kitti",
                limit=1)
         for depth in ("velodyne", "annotated"):
-            source = KittiSource(work / "raw", SourceOptions(depth=depth))
+            source = KittiSource(raw, SourceOptions(depth=depth))
             if len(source.plan()) != n:
                 raise SystemExit(f"planned {len(source.plan())} frames, expected {n}")
+            src_all, src_img = source_bytes(source)
             decode_only(source)  # warm the page cache so both sides read from memory
-            dec = decode_only(source)
-            print(f"[{depth}] decode only       : {n / dec:7.2f} frames/s "
-                  f"({dec / n * 1e3:6.1f} ms)")
-            for w in args.workers if depth == "velodyne" else args.workers[:1]:
-                ing = timed_ingest(source, work, w)
-                print(f"[{depth}] ingest workers={w} : {n / ing:7.2f} frames/s "
-                      f"({ing / n * 1e3:6.1f} ms), ingest/decode = {dec / ing:.2f}")
+            dec, dec_cpu = decode_only(source)
+            print(f"[{depth}] decode only        : {n / dec:7.2f} frames/s "
+                  f"({dec / n * 1e3:6.1f} ms wall, {dec_cpu / n * 1e3:6.1f} ms CPU)  {load()}")
+            runs: list[tuple[int, dict[str, str] | None]] = [
+                (w, None) for w in (args.workers if depth == "velodyne" else args.workers[:1])]
+            if args.codecs and depth == "velodyne":
+                runs += [(1, {"image": c}) for c in ("blosc-lz4-5", "raw")]
+                runs += [(1, {"depth": "blosc-zstd-3"})]
+            for w, codecs in runs:
+                url = work / "store"
+                ing, ing_cpu = timed_ingest(source, url, w, codecs)
+                size = du(url)
+                img_size = du(url / "arrays.zarr" / "kitti" / "image")
+                label = f"workers={w}" + (f" {codecs}" if codecs else "")
+                print(f"[{depth}] ingest {label:9s}: {n / ing:7.2f} frames/s "
+                      f"({ing / n * 1e3:6.1f} ms wall, {ing_cpu / n * 1e3:6.1f} ms CPU), "
+                      f"ingest/decode = {dec / ing:.2f}; store {size / 1e6:.1f} MB = "
+                      f"{size / src_all:.2f}x the {src_all / 1e6:.1f} MB of source files, "
+                      f"image array {img_size / src_img:.2f}x the PNGs  {load()}")
+            if args.profile and depth == "velodyne":
+                profile_ingest(source, work / "prof", n)
+
+
+def profile_ingest(source: KittiSource, url: Path, n: int) -> None:
+    """cProfile of the main thread (decoding, handing shards over) plus the wall time of
+    the writer thread's steps, measured by wrapping them."""
+    spent: dict[str, float] = {}
+
+    def timed(name: str, fn: Any) -> Any:
+        def wrapper(*a: Any, **k: Any) -> Any:
+            t0 = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                spent[name] = spent.get(name, 0.0) + time.perf_counter() - t0
+        return wrapper
+
+    steps = {"write_shard (writer thread, all)": "write_shard",
+             "  blocks (copy frames into shard blocks)": "_block",
+             "  arrays: encode + write + fsync, checksums beside": "_write_blocks"}
+    saved = {attr: getattr(DomainWriter, attr) for attr in steps.values()}
+    for name, attr in steps.items():
+        setattr(DomainWriter, attr, timed(name, saved[attr]))
+    prof = cProfile.Profile()
+    shutil.rmtree(url, ignore_errors=True)
+    store = create_store(url)
+    t0 = time.perf_counter()
+    try:
+        prof.enable()
+        ingest(source, store, "kitti", workers=1)
+        prof.disable()
+    finally:
+        for attr, fn in saved.items():
+            setattr(DomainWriter, attr, fn)
+    wall = time.perf_counter() - t0
+    print(f"profile: {n} frames in {wall:.2f} s ({wall / n * 1e3:.1f} ms/frame)  {load()}")
+    for name, t in spent.items():
+        print(f"  {name:50s} {t / n * 1e3:6.1f} ms/frame")
+    pstats.Stats(prof).sort_stats("tottime").print_stats(14)
 
 
 if __name__ == "__main__":

@@ -23,8 +23,10 @@ from dstdata.camera import resize_intrinsics
 from dstdata.errors import UsageError
 from dstdata.fov import METHODS, adjust_frame
 from dstdata.store import Domain, DomainSpec, DomainWriter, Store, open_store
-from dstdata.store.rows import row_intrinsics
-from dstdata.types import Intrinsics
+from dstdata.store.damage import read_block, shard_file
+from dstdata.store.rows import row_intrinsics, row_pose
+from dstdata.store.writer import ShardPipeline
+from dstdata.types import Frame, Intrinsics
 
 __all__ = ["AdjustResult", "adjust_domain", "canvas_from_domain"]
 
@@ -96,20 +98,91 @@ def _spec(
     )
 
 
-def _write_shard(args: tuple[str, str, str, DomainSpec, int, list[int], Intrinsics, str]) -> int:
-    """Adjust and write one whole shard (runs in a worker process)."""
-    url, source_name, out, spec, shard, indices, canvas, method = args
-    store = open_store(url)
-    source = store.domain(source_name)
+def _read_frames(source: Domain, indices: Sequence[int]) -> list[Frame]:
+    """``source.read_frame(i)`` for each of ``indices``, reading each array's run of frames
+    in one go when the indices are consecutive (one decode pass per shard instead of one
+    per frame and array).  Any damage — a frame that does not decode, a missing shard
+    file — sends the run through ``read_frame``, whose errors name the frame."""
+    lo, hi = (indices[0], indices[-1] + 1) if indices else (0, 0)
+    if hi - lo < 2 or list(indices) != list(range(lo, hi)):
+        return [source.read_frame(i) for i in indices]
+    blocks: dict[str, Any] = {}
+    for name in source.array_names:
+        arr = source.array(name)
+        files = {shard_file(source, name, i, arr) for i in (lo, hi - 1)}
+        if not all(source.store.location.exists(f) for f in files):
+            return [source.read_frame(i) for i in indices]
+        block, bad = read_block(arr, lo, hi)
+        if bad:
+            return [source.read_frame(i) for i in indices]
+        blocks[name] = block
+    rows = source.frames.slice(lo, hi - lo).to_pylist()
+    return [_frame_of(row, {n: b[j] for n, b in blocks.items()}) for j, row in enumerate(rows)]
+
+
+def _frame_of(row: dict[str, Any], planes: dict[str, Any]) -> Frame:
+    """The :class:`Frame` of table ``row`` and its whole-canvas planes, as
+    :meth:`Domain.read_frame` builds it."""
+    k = row_intrinsics(row)
+    p = {n: v[: k.height, : k.width] for n, v in planes.items()}
+    return Frame(
+        image=p["image"],
+        intrinsics=k,
+        dataset=row["dataset"],
+        sequence=row["sequence"],
+        frame_key=row["frame_key"],
+        camera=row["camera"],
+        timestamp_us=row["timestamp_us"],
+        depth=p.get("depth") if row["depth_kind"] != "none" else None,
+        depth_kind=row["depth_kind"],
+        semantic=p.get("semantic"),
+        instance=p.get("instance"),
+        motion=p.get("motion"),
+        world_T_camera=row_pose(row),
+        camera_height_m=row["camera_height_m"],
+        split=row["split"],
+        source_files=tuple(row["source_files"]),
+        extra={"valid": p["valid"]} if "valid" in p else {},
+    )
+
+
+def _adjusted(
+    source: Domain, indices: Sequence[int], canvas: Intrinsics, method: str
+) -> tuple[list[Frame], list[dict[str, Any]]]:
     frames, extra = [], []
-    for i in indices:
-        adj = adjust_frame(source.read_frame(i), canvas, method=method)
+    for i, frame in zip(indices, _read_frames(source, indices), strict=True):
+        adj = adjust_frame(frame, canvas, method=method)
         frames.append(adj.frame)
         extra.append(
-            {"source_domain": source_name, "source_frame": i, "affine": adj.affine.ravel().tolist()}
+            {"source_domain": source.name, "source_frame": i,
+             "affine": adj.affine.ravel().tolist()}
         )
-    DomainWriter(store, out, spec).write_shard(shard, frames, extra)
-    return len(indices)
+    return frames, extra
+
+
+def _write_shard(args: tuple[str, str, str, DomainSpec, int, list[int], Intrinsics, str]) -> int:
+    """Adjust and write one whole shard."""
+    url, source_name, out, spec, shard, indices, canvas, method = args
+    return _write_shards((url, source_name, out, spec, [(shard, indices)], canvas, method))
+
+
+def _write_shards(
+    args: tuple[str, str, str, DomainSpec, list[tuple[int, list[int]]], Intrinsics, str],
+    progress: Callable[[int], None] | None = None,
+) -> int:
+    """Adjust and write a run of whole shards (in a worker process, or in-process for one
+    worker): each shard is read and adjusted while the previous one is encoded and written
+    in the writer thread."""
+    url, source_name, out, spec, shards, canvas, method = args
+    store = open_store(url)
+    source = store.domain(source_name)
+    with ShardPipeline(DomainWriter(store, out, spec)) as pipeline:
+        for shard, indices in shards:
+            frames, extra = _adjusted(source, indices, canvas, method)
+            pipeline.submit(shard, frames, extra)
+            if progress is not None:
+                progress(len(indices))
+    return sum(len(ix) for _, ix in shards)
 
 
 def adjust_domain(
@@ -134,21 +207,20 @@ def adjust_domain(
     if store.holds_plan(out, spec, overwrite=overwrite):
         return AdjustResult(out, len(indices), canvas, 0, unchanged=True)
     writer = store.domain_writer(out, spec, overwrite=overwrite)
-    tasks: list[Any] = [
-        (store.url, source, out, spec, k, [indices[i] for i in spec.shard_range(k)], canvas, method)
-        for k in writer.pending_shards()
-    ]
-    if workers > 1 and len(tasks) > 1:
-        with mp.get_context("spawn").Pool(workers) as pool:
-            for n in pool.imap_unordered(_write_shard, tasks):
+    shards = [(k, [indices[i] for i in spec.shard_range(k)]) for k in writer.pending_shards()]
+    if workers > 1 and len(shards) > 1:
+        # runs of up to 4 shards a task: long enough to overlap reading and writing inside
+        # each worker, short enough to keep the workers evenly busy
+        size = max(1, min(4, -(-len(shards) // workers)))
+        tasks = [(store.url, source, out, spec, shards[i : i + size], canvas, method)
+                 for i in range(0, len(shards), size)]
+        with mp.get_context("spawn").Pool(min(workers, len(tasks))) as pool:
+            for n in pool.imap_unordered(_write_shards, tasks):
                 if progress is not None:
                     progress(n)
             pool.close()  # a clean shutdown, so no semaphore outlives the workers
             pool.join()
-    else:
-        for task in tasks:
-            n = _write_shard(task)
-            if progress is not None:
-                progress(n)
+    elif shards:
+        _write_shards((store.url, source, out, spec, shards, canvas, method), progress)
     writer.commit()
-    return AdjustResult(out, len(indices), canvas, len(tasks))
+    return AdjustResult(out, len(indices), canvas, len(shards))

@@ -19,7 +19,8 @@ import hashlib
 import json
 import logging
 import multiprocessing as mp
-from collections.abc import Callable, Iterator, Sequence
+from collections import deque
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -27,6 +28,7 @@ from dstdata.errors import DstDataError, SourceError, UsageError
 from dstdata.repair import source_provenance
 from dstdata.sources.base import FrameRef, Source
 from dstdata.store import DomainSpec, Store
+from dstdata.store.writer import ShardPipeline
 from dstdata.types import Frame
 
 __all__ = ["ON_ERROR", "IngestResult", "ingest", "plan_spec"]
@@ -49,12 +51,16 @@ class IngestResult:
     unchanged: bool = False
 
 
-def plan_spec(source: Source, refs: Sequence[FrameRef], *, shard_frames: int) -> DomainSpec:
+def plan_spec(source: Source, refs: Sequence[FrameRef], *, shard_frames: int,
+              codecs: Mapping[str, str] | None = None) -> DomainSpec:
     """The domain spec for ``refs``: canvas = largest frame, attrs from the adapter plus a
-    hash of the plan (to recognise a rerun of the same ingest)."""
+    hash of the plan (to recognise a rerun of the same ingest; codecs other than the
+    defaults are part of it)."""
     digest = hashlib.sha256()
     for r in refs:
         digest.update(json.dumps([r.sequence, r.frame_key, r.camera, list(r.files)]).encode())
+    if codecs:
+        digest.update(json.dumps(dict(codecs), sort_keys=True).encode())
     attrs = {**source.domain_attrs(), "source": source.name, "plan_sha256": digest.hexdigest(),
              **source_provenance(source)}  # root + options: what `dstdata repair` reopens
     return DomainSpec(
@@ -63,6 +69,7 @@ def plan_spec(source: Source, refs: Sequence[FrameRef], *, shard_frames: int) ->
         canvas_height=max(r.height for r in refs),
         arrays=tuple(source.arrays),
         shard_frames=shard_frames,
+        codecs=dict(codecs or {}),
         attrs=attrs,
     )
 
@@ -79,11 +86,13 @@ def ingest(
     shard_frames: int = 16,
     progress: Callable[[int], None] | None = None,
     refs: Sequence[FrameRef] | None = None,
+    codecs: Mapping[str, str] | None = None,
 ) -> IngestResult:
     """Ingest every planned frame of ``source`` into domain ``domain`` of ``store``.
 
     ``refs`` is ``source.plan()`` when the caller already has it (planning reads the
-    dataset's indexes, so it is done once)."""
+    dataset's indexes, so it is done once).  ``codecs`` maps array names to codec names
+    (:mod:`dstdata.store.codecs`) replacing the defaults."""
     if on_error not in ON_ERROR:
         raise UsageError(f"on_error={on_error!r}, expected one of {ON_ERROR}")
     if workers < 1:
@@ -94,7 +103,7 @@ def ingest(
     if not refs:
         raise SourceError(f"{source.root}: no frames found for the {source.name} reader with "
                           "these options (camera/split)")
-    spec = plan_spec(source, refs, shard_frames=shard_frames)
+    spec = plan_spec(source, refs, shard_frames=shard_frames, codecs=codecs)
     if store.holds_plan(domain, spec, overwrite=overwrite):
         existing = store.domain(domain)
         log.info("domain %s already holds this ingest; nothing to do", domain)
@@ -107,16 +116,19 @@ def ingest(
     if progress is not None and start:
         progress(start)
     buffer: list[Frame] = []
-    for i, frame in _decoded(source, refs, start, workers, on_error, skipped, progress):
-        if frame is not None:
-            buffer.append(frame)
-        if len(buffer) == shard_frames:
-            writer.write_shard(shard, buffer, cursor={"next_ref": i + 1, "skipped": skipped})
-            count, shard, written, buffer = count + len(buffer), shard + 1, written + 1, []
-    if buffer:
-        writer.write_shard(shard, buffer, cursor={"next_ref": len(refs), "skipped": skipped},
-                           final=True)
-        count, written = count + len(buffer), written + 1
+    # each full shard is encoded and written in a writer thread while the next one decodes
+    with ShardPipeline(writer) as pipeline:
+        for i, frame in _decoded(source, refs, start, workers, on_error, skipped, progress):
+            if frame is not None:
+                buffer.append(frame)
+            if len(buffer) == shard_frames:
+                pipeline.submit(shard, buffer,
+                                cursor={"next_ref": i + 1, "skipped": list(skipped)})
+                count, shard, written, buffer = count + len(buffer), shard + 1, written + 1, []
+        if buffer:
+            pipeline.submit(shard, buffer,
+                            cursor={"next_ref": len(refs), "skipped": list(skipped)}, final=True)
+            count, written = count + len(buffer), written + 1
     if count == 0:
         raise SourceError(f"{source.root}: every planned frame failed; see the errors above")
     report = {"skipped": skipped, "planned": len(refs)} if skipped else None
@@ -144,29 +156,48 @@ def _decoded(
     skipped: list[dict[str, str]], progress: Callable[[int], None] | None,
 ) -> Iterator[tuple[int, Frame | None]]:
     """``(ref index, frame or None if skipped)`` for refs from ``start``, in order."""
-    window = max(1, workers) * 4
+    window = max(1, workers) * 4  # frames decoded ahead of the one the caller takes
     pool = mp.get_context("spawn").Pool(workers) if workers > 1 else None
     try:
-        for lo in range(start, len(refs), window):
-            batch = [(source, r) for r in refs[lo : lo + window]]
-            results = pool.map(_load, batch) if pool is not None else [_load(b) for b in batch]
-            for j, res in enumerate(results):
-                i = lo + j
-                if progress is not None:
-                    progress(1)
-                if isinstance(res, DstDataError):
-                    if on_error == "raise":
-                        raise res
-                    log.warning("skipping %s: %s", refs[i].name, res)
-                    skipped.append({"frame": f"{source.name}/{refs[i].name}",
-                                    "camera": refs[i].camera,
-                                    "error": type(res).__name__, "message": str(res)})
-                    yield i, None
-                else:
-                    yield i, res
+        results: Iterator[Frame | DstDataError]
+        if pool is None:
+            results = (_load((source, r)) for r in refs[start:])
+        else:
+            results = _ahead(pool, source, refs[start:], window)
+        for i, res in enumerate(results, start):
+            if progress is not None:
+                progress(1)
+            if isinstance(res, DstDataError):
+                if on_error == "raise":
+                    raise res
+                log.warning("skipping %s: %s", refs[i].name, res)
+                skipped.append({"frame": f"{source.name}/{refs[i].name}",
+                                "camera": refs[i].camera,
+                                "error": type(res).__name__, "message": str(res)})
+                yield i, None
+            else:
+                yield i, res
         if pool is not None:
             pool.close()  # a clean shutdown, so no semaphore outlives the workers
             pool.join()
     finally:
         if pool is not None:
             pool.terminate()
+
+
+def _ahead(pool: Any, source: Source, refs: Sequence[FrameRef],
+           window: int) -> Iterator[Frame | DstDataError]:
+    """``_load`` of each ref on ``pool``, in order, keeping ``window`` frames in flight (the
+    workers never wait for the caller to take a whole batch; memory stays bounded)."""
+    pending: deque[Any] = deque()
+    todo = iter(refs)
+    for ref in todo:
+        pending.append(pool.apply_async(_load, ((source, ref),)))
+        if len(pending) >= window:
+            break
+    while pending:
+        res: Frame | DstDataError = pending.popleft().get()
+        nxt = next(todo, None)
+        if nxt is not None:
+            pending.append(pool.apply_async(_load, ((source, nxt),)))
+        yield res

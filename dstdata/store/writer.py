@@ -18,9 +18,12 @@ A writer killed at any point leaves the store valid: the domain is simply not co
 
 from __future__ import annotations
 
+import asyncio
 import io
 import json
 import logging
+import os
+import threading
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -30,8 +33,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import zarr
 from numpy.typing import NDArray
+from zarr.core.sync import sync as _zarr_sync
 
 from dstdata.errors import ShapeError, StoreError, StoreExistsError, UsageError
+from dstdata.store import _shardenc
+from dstdata.store._crashpoints import crashpoint
 from dstdata.store._fs import sha256_hex
 from dstdata.store.arrowio import read_parquet, write_parquet
 from dstdata.store.codecs import DEFAULT_CODECS, check_codec, zarr_compressors
@@ -44,7 +50,7 @@ from dstdata.types import Frame
 if TYPE_CHECKING:
     from dstdata.store.store import Domain, Store
 
-__all__ = ["DomainSpec", "DomainWriter", "spec_for_frames", "write_frames"]
+__all__ = ["DomainSpec", "DomainWriter", "ShardPipeline", "spec_for_frames", "write_frames"]
 
 log = logging.getLogger(__name__)
 
@@ -110,6 +116,7 @@ class DomainWriter:
         self.spec = spec
         self._schema = frames_schema()
         self._group: Any = None
+        self._writable: dict[str, Any] | None = None
 
     # -- setup -------------------------------------------------------------------------
     @classmethod
@@ -214,13 +221,10 @@ class DomainWriter:
                 f"domain {self.name!r}: shard {shard} holds frames {rng.start}..{rng.stop - 1} "
                 f"({len(rng)} frames), got {len(frames)}"
             )
-        blocks = {n: self._block(n, frames) for n in s.arrays}
-        group = self._arrays()
-        for name, block in blocks.items():
-            group[name][rng.start : rng.stop] = block
+        checksums = self._write_arrays_of(shard, rng, frames)
         rows = []
         for j, (i, frame) in enumerate(zip(rng, frames, strict=True)):
-            checksum = frame_checksum({n: b[j] for n, b in blocks.items()})
+            checksum = checksums[j]
             rows.append(
                 frame_row(
                     frame, index=i, checksum=checksum, extra=None if extra is None else extra[j]
@@ -237,7 +241,9 @@ class DomainWriter:
             )
         buf = io.BytesIO()
         pq.write_table(pa.Table.from_pylist(rows, schema=self._schema), buf)
+        crashpoint("before-fragment")
         loc.write_atomic(buf.getvalue(), "staging", self.name, "shards", f"{shard:06d}.parquet")
+        crashpoint("after-fragment")
 
     def committed_shards(self) -> list[int]:
         """Shards whose table fragment exists, in order."""
@@ -261,9 +267,103 @@ class DomainWriter:
         cursor: dict[str, Any] = json.loads(data)
         return len(done), cursor
 
+    def _write_arrays_of(self, shard: int, rng: range, frames: Sequence[Frame]) -> list[str]:
+        """Write every array's part of ``shard`` and return the frames' checksums.
+
+        Each shard file is encoded whole from the frames' planes (:mod:`._shardenc`: no
+        stacking copy, no read-back of the shard it replaces, every chunk of every array in
+        one thread pool, the checksums hashed beside them) and replaces the old file in one
+        write; arrays whose codecs that does not handle go through :meth:`_write_blocks`.
+        On a local store the shard files are fsynced before returning: the table fragment
+        written next is the shard's commit marker, so the arrays must be durable first.
+        """
+        arrays = self._write_arrays()
+        if not all(_shardenc.supported(a) for a in arrays.values()):
+            blocks = {n: self._block(n, frames) for n in self.spec.arrays}
+            return self._write_blocks(shard, rng, blocks)
+        planes = {n: [self._plane(n, f) for f in frames] for n in self.spec.arrays}
+        run = _shardenc.pool().submit
+        sums = run(_checksums, planes, len(rng))
+        started = {n: _shardenc.encode_shard(arrays[n], shard, planes[n], run) for n in planes}
+        for name, finish in started.items():
+            arr = arrays[name]
+            key = arr.metadata.encode_chunk_key((shard,) + (0,) * (arr.ndim - 1))
+            _zarr_sync((arr.async_array.store_path / key).set(finish()))
+            if self.store.location.is_local:
+                _fsync_file(self._shard_file(name, shard))
+            crashpoint(f"after-array:{name}")
+        checksums: list[str] = sums.result()
+        return checksums
+
+    def _plane(self, name: str, frame: Frame) -> NDArray[Any]:
+        """``frame``'s plane of array ``name`` on the whole canvas (the frame's own array
+        when it fills the canvas, else a padded copy; the fill value where it has none)."""
+        s, lay = self.spec, ARRAYS[name]
+        shape = lay.frame_shape(s.canvas_height, s.canvas_width)
+        data = _frame_plane(frame, name)
+        if data is not None and data.shape == shape:
+            return np.asarray(data, dtype=lay.dtype)
+        out = np.full(shape, lay.fill, dtype=lay.dtype)
+        if data is not None:
+            h, w = data.shape[:2]
+            if h > s.canvas_height or w > s.canvas_width or data.shape[2:] != shape[2:]:
+                raise ShapeError(
+                    f"frame {frame.name}: {name} is {w}x{h}, larger than the domain canvas "
+                    f"{s.canvas_width}x{s.canvas_height}",
+                    actual=data.shape,
+                    expected=shape,
+                )
+            out[:h, :w] = data
+        return out
+
+    def _write_blocks(
+        self, shard: int, rng: range, blocks: Mapping[str, NDArray[Any]]
+    ) -> list[str]:
+        """The generic path: every array's block of ``shard`` through zarr's ``setitem``,
+        encoded concurrently in one pass of zarr's event loop, checksums hashed beside.
+        Each block covers whole shards."""
+        arrays = self._write_arrays()
+        sel = slice(rng.start, rng.stop)
+
+        async def put(name: str) -> None:
+            await arrays[name].async_array.setitem(sel, blocks[name])
+            crashpoint(f"after-array:{name}")
+
+        async def write_all() -> list[str]:
+            sums = asyncio.create_task(asyncio.to_thread(_checksums, blocks, len(rng)))
+            await asyncio.gather(*(put(n) for n in blocks))
+            return await sums
+
+        checksums = _zarr_sync(write_all())
+        if self.store.location.is_local:
+            for name in blocks:
+                _fsync_file(self._shard_file(name, shard))
+        return checksums
+
+    def _shard_file(self, name: str, shard: int) -> str:
+        """Local path of ``shard``'s file of array ``name``."""
+        arr = self._write_arrays()[name]
+        key = arr.metadata.encode_chunk_key((shard,) + (0,) * (arr.ndim - 1))
+        return self.store.location.path("arrays.zarr", self.name, name, key)
+
+    def _write_arrays(self) -> dict[str, Any]:
+        """The domain's arrays opened for writing whole shards: empty chunks are written
+        rather than compared against the fill value first (a full pass over every block
+        that costs more than compressing it, and never pays for camera data)."""
+        if self._writable is None:
+            group = self._arrays()
+            self._writable = {
+                n: group[n].with_config({"write_empty_chunks": True}) for n in self.spec.arrays
+            }
+        return self._writable
+
     def _block(self, name: str, frames: Sequence[Frame]) -> NDArray[Any]:
         s, lay = self.spec, ARRAYS[name]
         plane = lay.frame_shape(s.canvas_height, s.canvas_width)
+        planes = [_frame_plane(f, name) for f in frames]
+        whole = [p for p in planes if p is not None and p.shape == plane]
+        if len(whole) == len(frames):  # every frame fills the canvas: one copy, no fill pass
+            return np.stack(whole).astype(lay.dtype, copy=False)
         block = np.full((len(frames), *plane), lay.fill, dtype=lay.dtype)
         for j, f in enumerate(frames):
             data = _frame_plane(f, name)
@@ -342,10 +442,112 @@ class DomainWriter:
             "attrs": dict(self.spec.attrs),
             "report": report_path,
         }
+        crashpoint("before-manifest")
         self.store._update_manifest(self.name, entry)
+        crashpoint("after-manifest")
         loc.remove("staging", self.name)
         log.info("committed domain %s (%d frames)", self.name, count)
         return self.store.domain(self.name)
+
+
+class ShardPipeline:
+    """Writes the shards handed to it in a background thread, in the order given, while the
+    caller prepares the next one (decoding and encoding overlap; both release the GIL).
+
+    Use as a context manager around a loop of :meth:`submit` calls.  At most one shard is
+    being written while the caller builds the next: :meth:`submit` waits until the previous
+    write is done, so memory stays at two shards.  Every shard is still written whole by
+    :meth:`DomainWriter.write_shard` (arrays, then its table fragment), one at a time and in
+    submission order, so the committed shards are always a prefix of those submitted.  On
+    leaving the block — normally or by an exception — the shard in flight is finished (a
+    shard already handed over is committed, as in a sequential write); an error raised by a
+    write is re-raised in the caller at the next :meth:`submit` or on leaving the block, and
+    later shards are not written.
+    """
+
+    def __init__(self, writer: DomainWriter) -> None:
+        self.writer = writer
+        self._free = threading.Semaphore(1)
+        self._thread: threading.Thread | None = None
+        self._error: BaseException | None = None
+
+    def __enter__(self) -> ShardPipeline:
+        return self
+
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        if exc_type is None:
+            self.join()
+            return
+        try:  # the caller's error wins; the shard in flight still finishes
+            self.join()
+        except Exception:
+            log.exception("domain %s: the shard being written failed too", self.writer.name)
+
+    def submit(
+        self,
+        shard: int,
+        frames: Sequence[Frame],
+        extra: Sequence[Mapping[str, Any]] | None = None,
+        *,
+        cursor: Mapping[str, Any] | None = None,
+        final: bool = False,
+    ) -> None:
+        """Hand ``shard`` to the writer thread (arguments as :meth:`DomainWriter.write_shard`)."""
+        self._free.acquire()  # the previous shard is written (or failed)
+        if self._thread is not None:
+            self._thread.join()
+        if self._error is not None:
+            self._free.release()
+            raise self._error
+        args = (shard, list(frames), None if extra is None else list(extra), cursor, final)
+        self._thread = threading.Thread(
+            target=self._run, args=args, name=f"dst-shard-{self.writer.name}-{shard}", daemon=True
+        )
+        self._thread.start()
+
+    def _run(
+        self,
+        shard: int,
+        frames: list[Frame],
+        extra: list[Mapping[str, Any]] | None,
+        cursor: Mapping[str, Any] | None,
+        final: bool,
+    ) -> None:
+        try:
+            self.writer.write_shard(shard, frames, extra, cursor=cursor, final=final)
+        except BaseException as e:  # handed to the caller's thread
+            self._error = e
+        finally:
+            self._free.release()
+
+    def join(self) -> None:
+        """Wait for the shard in flight; re-raise its error, if any."""
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        if self._error is not None:
+            err, self._error = self._error, None
+            raise err
+
+
+def _checksums(blocks: Mapping[str, Any], n: int) -> list[str]:
+    """:func:`frame_checksum` of each of the ``n`` frames of a shard's blocks (or lists of
+    planes)."""
+    return [frame_checksum({name: b[j] for name, b in blocks.items()}) for j in range(n)]
+
+
+def _fsync_file(path: str) -> None:
+    """Flush a local file and its folder entry to disk (zarr's writes do not fsync)."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    dfd = os.open(os.path.dirname(path), os.O_RDONLY)
+    try:
+        os.fsync(dfd)
+    finally:
+        os.close(dfd)
 
 
 def _frame_plane(frame: Frame, name: str) -> NDArray[Any] | None:

@@ -57,7 +57,7 @@ def test_plain_zarr_and_pyarrow_read_back_bit_exact(filled_store: Store) -> None
         assert table.column("checksum")[i].as_py() == frame_checksum(arrays)
     manifest = json.loads((root / "dst.json").read_text())
     assert manifest["format_version"] == 1
-    assert manifest["domains"]["fake"]["arrays"]["depth"]["codec"] == "blosc-zstd-3"
+    assert manifest["domains"]["fake"]["arrays"]["depth"]["codec"] == "zstd-1"
     assert group["fake"].attrs["canvas_width"] == 48
 
 
