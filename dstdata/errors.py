@@ -7,7 +7,8 @@
     │   ├── IntrinsicsError                    focal <= 0, NaN, principal point off the image
     │   ├── PoseError                          not a rigid transform, non-unit quaternion
     │   ├── ShapeError                         an array of the wrong shape or dtype
-    │   └── WeightsError                       a weights file whose keys/shapes do not fit the net
+    │   ├── WeightsError                       a weights file whose keys/shapes do not fit the net
+    │   └── ModelCardError                     a segmenter card off its schema, a model off its card
     ├── SourceError                            a dataset on disk cannot be read as it should
     │   ├── MissingFileError (FileNotFoundError)
     │   ├── CalibrationError                   missing or malformed calibration line/record
@@ -41,6 +42,7 @@ __all__ = [
     "InvalidValueError",
     "LeaseHeldError",
     "MissingFileError",
+    "ModelCardError",
     "PathEscapeError",
     "PoseError",
     "SchemaVersionError",
@@ -87,6 +89,13 @@ class WeightsError(InvalidValueError):
 
     The message names the file, the offending key(s) and the fix; nothing was loaded.
     """
+
+
+class ModelCardError(InvalidValueError):
+    """A segmenter model card (``schemas/segmenter-v1.json``) that does not conform, names an
+    unknown trainId, or describes another model than its ``.onnx`` (input/output names, ranks,
+    dtypes, class count).  The message names the card file, the field as a JSON path, the
+    value found and the value expected."""
 
 
 class SourceError(DstDataError):
