@@ -300,3 +300,16 @@ def test_corrupt_store_error_pickles_with_its_fields(damaged: Store) -> None:
     back: Any = pickle.loads(pickle.dumps(info.value))
     assert str(back) == str(info.value) and (back.array, back.index) == ("image", 1)
 
+
+
+def test_training_dataset_names_the_damaged_frame(damaged: Store) -> None:
+    """dsttrain's TripletDataset reads through Domain.read: the same named error."""
+    pytest.importorskip("torch")
+    from dsttrain.data import TripletDataset
+
+    _flip_chunk(damaged, "image", 6)
+    ds = TripletDataset((damaged.url, "fake"), augment=False)
+    pos = int(np.flatnonzero(np.asarray(ds.indices) == 6)[0])  # the sample whose target is 6
+    with pytest.raises(CorruptStoreError) as info:
+        ds[pos]
+    _assert_named(info.value, damaged, "image", 6)
