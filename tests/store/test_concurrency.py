@@ -195,7 +195,7 @@ def test_live_lease_refused_and_broken_only_as_documented(
     path = tmp_path / "store" / "staging" / "d" / "lease.json"
     doc = json.loads(path.read_text())
     path.write_text(json.dumps({**doc, "host": "elsewhere.example", "pid": 1}))
-    with pytest.raises(LeaseHeldError, match="another host.*--force"):
+    with pytest.raises(LeaseHeldError, match=r"another host.*--force"):
         store.domain_writer("d", spec)
     assert main(["lease", "break", url, "--domain", "d"]) == 2
     assert main(["lease", "break", url, "--domain", "d", "--force"]) == 0
