@@ -5,8 +5,13 @@ a parser builder and a function there):
 
 * ``dsttrain fit-scale --pred P.npz --gt G.npz [--method pairwise|origin] [--filter 0.15]
   --out fit.json [--plot scatter.png]``
+* ``dsttrain fit-scale STORE --domain SRC --pred pred/NAME [--split test] [...same options]
+  [--max-points N]`` (see :mod:`dsttrain.store_eval`)
 * ``dsttrain evaluate --pred P.npz --gt G.npz [--scale fit.json | --median-scaling]
   [--crop garg|eigen|none] [--cap 80] --out metrics.json``
+* ``dsttrain evaluate STORE --domain TGT --pred pred/NAME (--scale fit.json | --median-scaling)
+  [--split test] [--crop ...] [--cap 80] [--native] --out metrics.json [--per-frame f.csv]``
+  → the Table-1 row as JSON (naming what was scored) and as Markdown (``metrics.md`` beside)
 * ``dsttrain train STORE --domains A,B --mode self|sup --out RUN [--split S] [--steps N |
   --epochs E] [--size HxW] [--batch 4] [--lr 1e-4] [--lr-drop-epoch 15 --lr-drop 0.1]
   [--motion-layer NAME] [--encoder-weights FILE] [--pose-encoder resnet18|mobilenetv2]
@@ -15,7 +20,7 @@ a parser builder and a function there):
 * ``dsttrain predict RUN STORE --domain D --into NAME [--checkpoint last|FILE] [--batch B]
   [--device cpu|cuda] [--size HxW]`` → layer ``pred/NAME`` (see :mod:`dsttrain.predict`)
 
-Input format (until the store pipeline exists): an ``.npz`` with one 2-D array per image —
+Without ``STORE``, the input format is an ``.npz`` with one 2-D array per image —
 predicted up-to-scale depth in ``P.npz``, GT depth in metres (``0`` = no measurement) in
 ``G.npz`` — under the same keys in both files.  Images are taken in natural key order (digit
 runs compared as numbers), so ``0000, 0001, …`` and numpy's ``arr_0 … arr_10`` both work;
@@ -112,27 +117,85 @@ def _write_json(path: str, data: dict[str, Any]) -> None:
     Path(path).write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
 
 
+def _add_store_args(p: argparse.ArgumentParser, what: str) -> None:
+    """The store form's positional STORE, --domain and --split (absent: the .npz form)."""
+    p.add_argument("store", nargs="?", default=None,
+                   help="store path or URL (leave out for the --pred/--gt .npz form)")
+    p.add_argument("--domain", default=None, help=f"store form: the domain to {what}")
+    p.add_argument("--split", default=None, help="store form: only frames of this split "
+                   "(default: every frame)")
+
+
+def _check_form(args: argparse.Namespace) -> bool:
+    """True for the store form; a UsageError when the arguments mix the two forms."""
+    if args.store is not None:
+        if args.gt is not None:
+            raise UsageError("--gt is for the .npz form; with STORE the GT is the domain's "
+                             "depth (give --domain and --pred pred/NAME)")
+        if args.domain is None:
+            raise UsageError("STORE needs --domain (the domain to read)")
+        return True
+    if args.gt is None:
+        raise UsageError("give STORE --domain D --pred pred/NAME, or --pred P.npz --gt G.npz")
+    for flag in ("domain", "split"):
+        if getattr(args, flag) is not None:
+            raise UsageError(f"--{flag} needs STORE (the .npz form has no domains)")
+    return False
+
+
 def _build_fit_scale(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--pred", required=True, help="npz of predicted up-to-scale depth")
-    p.add_argument("--gt", required=True, help="npz of GT depth (m), same keys")
+    _add_store_args(p, "fit on (its GT where valid and > 0)")
+    p.add_argument("--pred", required=True,
+                   help="npz of predicted up-to-scale depth, or the store form's layer pred/NAME")
+    p.add_argument("--gt", default=None, help="npz of GT depth (m), same keys (.npz form)")
     p.add_argument("--method", choices=["pairwise", "origin"], default="pairwise",
                    help="pairwise Theil–Sen (the paper) or median of gt/pred")
     p.add_argument("--filter", type=float, default=None, metavar="MAX_ABS_REL_NORM",
                    help="also fit on pixels with AbsRel_norm below this (paper: 0.15)")
     p.add_argument("--cap", type=float, default=80.0, help="valid GT below this (m)")
+    p.add_argument("--max-points", type=int, default=None, metavar="N",
+                   help="pooled pixels for an exact fit; more are subsampled uniformly")
     p.add_argument("--out", required=True, help="fit.json to write")
     p.add_argument("--plot", default=None, help="scatter PNG (Figure 4) to write")
 
 
+def _cmd_fit_scale_store(args: argparse.Namespace) -> int:
+    from dsttrain.scale import DEFAULT_MAX_POINTS
+    from dsttrain.store_eval import fit_scale_store
+
+    result = fit_scale_store(args.store, args.domain, args.pred, split=args.split,
+                             method=args.method, filter=args.filter, cap=args.cap,
+                             max_points=args.max_points or DEFAULT_MAX_POINTS, plot=args.plot)
+    _write_json(args.out, result.to_dict())
+    fit, filtered = result.fit, result.filtered
+    print(f"{args.domain} / {args.pred} ({result.frames} frames, split "
+          f"{args.split or 'all'}): G_dscale = {fit.G_dscale:.6g} ({args.method}, "
+          f"{fit.n_points} pixels, Pearson {fit.pearson:.3f}); I_dscale = "
+          f"{fit.I_dscale_mean:.4g} ± {fit.I_dscale_std:.3g}")
+    if filtered is not None:
+        print(f"AbsRel_norm < {args.filter:g}: G_dscale = {filtered.G_dscale:.6g}, "
+              f"{100 * filtered.remaining_fraction:.1f} % of pixels kept, Pearson "
+              f"{filtered.pearson:.3f}")
+    if args.plot:
+        print(f"wrote {args.plot}")
+    print(f"wrote {args.out}")
+    return 0
+
+
 def _cmd_fit_scale(args: argparse.Namespace) -> int:
+    if args.max_points is not None and args.max_points < 2:
+        raise UsageError(f"--max-points must be at least 2, got {args.max_points}")
+    if _check_form(args):
+        return _cmd_fit_scale_store(args)
     if args.filter is not None and not args.filter > 0:
         raise UsageError(f"--filter must be positive, got {args.filter}")
+    limit = {} if args.max_points is None else {"max_points": args.max_points}
     with _pair(args.pred, args.gt) as (pred, gt):
-        fit = fit_scale(pred, gt, method=args.method, cap=args.cap)
+        fit = fit_scale(pred, gt, method=args.method, cap=args.cap, **limit)
         filtered = None
         if args.filter is not None:
             filtered = fit_scale(pred, gt, method=args.method, cap=args.cap,
-                                 max_abs_rel_norm=args.filter)
+                                 max_abs_rel_norm=args.filter, **limit)
         if args.plot:
             from dsttrain.report import plot_scale_fit  # local: matplotlib is slow to import
 
@@ -155,8 +218,10 @@ def _cmd_fit_scale(args: argparse.Namespace) -> int:
 
 
 def _build_evaluate(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--pred", required=True, help="npz of predicted depth")
-    p.add_argument("--gt", required=True, help="npz of GT depth (m), same keys")
+    _add_store_args(p, "score")
+    p.add_argument("--pred", required=True,
+                   help="npz of predicted depth, or the store form's layer pred/NAME")
+    p.add_argument("--gt", default=None, help="npz of GT depth (m), same keys (.npz form)")
     how = p.add_mutually_exclusive_group()
     how.add_argument("--scale", default=None, metavar="FIT_JSON",
                      help="multiply predictions by G_dscale from this fit.json")
@@ -164,6 +229,10 @@ def _build_evaluate(p: argparse.ArgumentParser) -> None:
                      help="scale each image by median(gt)/median(pred)")
     p.add_argument("--crop", choices=CROPS, default="none", help="evaluation crop")
     p.add_argument("--cap", type=float, default=80.0, help="max GT depth and prediction (m)")
+    p.add_argument("--native", action="store_true",
+                   help="store form, derived domain: score on the source frames' own pixels")
+    p.add_argument("--per-frame", default=None, metavar="CSV",
+                   help="store form: also write one row of metrics per frame")
     p.add_argument("--out", required=True, help="metrics.json to write")
 
 
@@ -180,17 +249,46 @@ def _read_scale(path: str) -> float:
     return float(scale)
 
 
-def _cmd_evaluate(args: argparse.Namespace) -> int:
-    scale = 1.0 if args.scale is None else _read_scale(args.scale)
-    with _pair(args.pred, args.gt) as (pred, gt):
-        m = evaluate_depth(pred, gt, scale=scale, median_scaling=args.median_scaling,
-                           crop=args.crop, cap=args.cap)
-    _write_json(args.out, m.to_dict())
+def _print_metrics(m: Any) -> None:
     print(f"AbsRel {m.abs_rel:.4f}  SqRel {m.sq_rel:.4f}  RMSE {m.rmse:.3f}  RMSE_log "
           f"{m.rmse_log:.4f}  δ1 {m.delta1:.3f}  δ2 {m.delta2:.3f}  δ3 {m.delta3:.3f}")
     print(f"AbsRel_norm {m.abs_rel_norm:.4f}  scale_ratio {m.scale_ratio:.3f} ± "
           f"{m.scale_ratio_std:.3f}  ({m.n_images_evaluated} of {m.n_images} images, "
           f"{m.n_pixels} pixels)")
+
+
+def _cmd_evaluate_store(args: argparse.Namespace) -> int:
+    from dsttrain.store_eval import evaluate_store
+
+    if args.scale is None and not args.median_scaling:
+        raise UsageError("STORE form: give --scale FIT_JSON or --median-scaling")
+    result = evaluate_store(args.store, args.domain, args.pred, scale_file=args.scale,
+                            median_scaling=args.median_scaling, split=args.split,
+                            crop=args.crop, cap=args.cap, native=args.native,
+                            per_frame=args.per_frame)
+    _write_json(args.out, result.to_dict())
+    md = Path(args.out).with_suffix(".md")
+    md.write_text(result.markdown())
+    _print_metrics(result.metrics)
+    print(result.markdown(), end="")
+    for path in (args.per_frame, str(md), args.out):
+        if path:
+            print(f"wrote {path}")
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    if _check_form(args):
+        return _cmd_evaluate_store(args)
+    for flag in ("native", "per_frame"):
+        if getattr(args, flag):
+            raise UsageError(f"--{flag.replace('_', '-')} needs STORE (the store form)")
+    scale = 1.0 if args.scale is None else _read_scale(args.scale)
+    with _pair(args.pred, args.gt) as (pred, gt):
+        m = evaluate_depth(pred, gt, scale=scale, median_scaling=args.median_scaling,
+                           crop=args.crop, cap=args.cap)
+    _write_json(args.out, m.to_dict())
+    _print_metrics(m)
     if m.skipped_images:
         print(f"left out (no valid GT pixel): images {list(m.skipped_images)}")
     print(f"wrote {args.out}")
