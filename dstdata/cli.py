@@ -404,6 +404,62 @@ def _cmd_layers_export(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- segment ------------------------------------------------------------------------------
+def _add_segment(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "segment",
+        help="layers seg/semantic (trainIds) and seg/instance from an ONNX segmenter card "
+        "or the domain's own labels",
+    )
+    p.add_argument("store", help="store path or fsspec URL")
+    p.add_argument("--domain", required=True)
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--model", metavar="CARD.json", help="semantic segmenter card")
+    src.add_argument(
+        "--from-labels",
+        action="store_true",
+        help="copy the domain's exact semantic (and instance) arrays instead of a model",
+    )
+    inst = p.add_mutually_exclusive_group()
+    inst.add_argument("--instance-model", metavar="CARD.json", help="instance segmenter card")
+    inst.add_argument(
+        "--instances",
+        choices=["components"],
+        help="components: 8-connected components of each vehicle class",
+    )
+    p.add_argument("--batch", type=int, default=4, help="frames per model run (default 4)")
+    p.add_argument("--device", choices=["cpu", "cuda"], default="cpu")
+    p.add_argument("--workers", type=int, default=0, help="processes, one session each")
+    p.add_argument("--overwrite", action="store_true", help="replace layers with other content")
+    p.set_defaults(handler=_cmd_segment)
+
+
+def _cmd_segment(args: argparse.Namespace) -> int:
+    from dstdata.segment import segment_domain
+    from dstdata.store import open_store
+
+    domain = open_store(args.store).domain(args.domain)
+    res = segment_domain(
+        domain,
+        model=args.model,
+        from_labels=args.from_labels,
+        instance_model=args.instance_model,
+        instances=args.instances,
+        batch=args.batch,
+        device=args.device,
+        workers=args.workers,
+        overwrite=args.overwrite,
+        progress=_progress(len(domain), "segment"),
+    )
+    if res.written:
+        print(f"domain {args.domain}: wrote {', '.join(res.written)} ({len(domain)} frames)")
+    if res.unchanged:
+        print(f"domain {args.domain}: {', '.join(res.unchanged)} already hold this; unchanged")
+    if res.instances is not None:
+        print(f"{res.instances} instance(s) in all")
+    return 0
+
+
 # -- demo ---------------------------------------------------------------------------------
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -535,6 +591,7 @@ COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_layers,
     _add_lease,
     _add_repair,
+    _add_segment,
     _add_show,
     _add_validate,
     _add_synth,

@@ -268,12 +268,13 @@ def segment_domain(
         source = "labels"
     job = _Job(domain.store.url, domain.name, None if model is None else str(model),
                None if instance_model is None else str(instance_model), source, batch, device)
+    for path, want, flag in ((job.model, "semantic", "--model"),
+                             (job.instance_model, "instance", "--instance-model")):
+        card = None if path is None else load_card(path)
+        if card is not None and card.kind != want:
+            raise ModelCardError(f"{card.path}: field /kind: {card.kind!r}, but {flag} takes "
+                                 f"a {want} card")
     engine = _Engine(job, domain)  # cards and sessions checked before any write
-    for seg, want, flag in ((engine.sem, "semantic", "--model"),
-                            (engine.inst, "instance", "--instance-model")):
-        if seg is not None and seg.card.kind != want:
-            raise ModelCardError(f"{seg.card.path}: field /kind: {seg.card.kind!r}, but "
-                                 f"{flag} takes a {want} card")
     sem_attrs: dict[str, Any] = {"producer": PRODUCER, "source": "model" if model else "labels",
                                  "outside_valid": IGNORE}
     if engine.sem is not None:
