@@ -49,6 +49,7 @@ all work, with or without ``persistent_workers``.
 
 from __future__ import annotations
 
+import asyncio
 import os
 import zlib
 from collections import Counter
@@ -56,10 +57,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
 from numpy.typing import NDArray
+from zarr.core.sync import sync as zarr_sync
 
 from dstdata.errors import UsageError
 from dstdata.store import Domain, open_store
@@ -84,82 +87,68 @@ N_SCALES = 4
 # ----------------------------------------------------------------------------- colour jitter
 
 
-def _grey(img: torch.Tensor) -> torch.Tensor:
-    """ITU-R 601 luma (torchvision's ``rgb_to_grayscale``): ``(…, 3, H, W)`` → ``(…, 1, H, W)``."""
-    r, g, b = img.unbind(dim=-3)
-    return (0.2989 * r + 0.587 * g + 0.114 * b).unsqueeze(-3)
+_LUMA = np.array([[0.2989, 0.587, 0.114]], dtype=np.float32)  # torchvision's rgb_to_grayscale
 
 
-def _blend(img: torch.Tensor, other: torch.Tensor, ratio: float) -> torch.Tensor:
-    return (ratio * img + (1.0 - ratio) * other).clamp_(0.0, 1.0)
+def _grey(img: NDArray[np.float32]) -> NDArray[np.float32]:
+    """ITU-R 601 luma of ``(H, W, 3)`` → ``(H, W, 1)``."""
+    out: NDArray[np.float32] = np.asarray(cv2.transform(img, _LUMA), dtype=np.float32)
+    return out.reshape(*img.shape[:2], 1)
 
 
-def _rgb_to_hsv(img: torch.Tensor) -> torch.Tensor:
-    r, g, b = img.unbind(dim=-3)
-    maxc = img.max(dim=-3).values
-    minc = img.min(dim=-3).values
-    eqc = maxc == minc
-    cr = maxc - minc
-    ones = torch.ones_like(maxc)
-    s = cr / torch.where(eqc, ones, maxc)
-    div = torch.where(eqc, ones, cr)
-    rc, gc, bc = (maxc - r) / div, (maxc - g) / div, (maxc - b) / div
-    is_r = maxc == r
-    is_g = (maxc == g) & ~is_r
-    h = torch.where(is_r, bc - gc, torch.where(is_g, 2.0 + rc - bc, 4.0 + gc - rc))
-    h = torch.fmod(h / 6.0 + 1.0, 1.0)
-    return torch.stack((h, s, maxc), dim=-3)
+def _blend_(img: NDArray[np.float32], other: float | NDArray[np.float32], ratio: float) -> None:
+    """In place: ``clamp(ratio·img + (1 − ratio)·other, 0, 1)`` (``other`` a scalar or an
+    ``(H, W, 1)`` plane)."""
+    if isinstance(other, float):
+        cv2.addWeighted(img, ratio, img, 0.0, (1.0 - ratio) * other, dst=img)
+    else:
+        img *= np.float32(ratio)
+        img += np.float32(1.0 - ratio) * other
+    np.clip(img, 0.0, 1.0, out=img)
 
 
-def _hsv_to_rgb(img: torch.Tensor) -> torch.Tensor:
-    h, s, v = img.unbind(dim=-3)
-    i = torch.floor(h * 6.0)
-    f = h * 6.0 - i
-    i = i.to(torch.int64) % 6
-    p = (v * (1.0 - s)).clamp(0.0, 1.0)
-    q = (v * (1.0 - s * f)).clamp(0.0, 1.0)
-    t = (v * (1.0 - s * (1.0 - f))).clamp(0.0, 1.0)
-    # sector i: (r, g, b) = table[i]
-    table_r = torch.stack((v, q, p, p, t, v), dim=0)
-    table_g = torch.stack((t, v, v, q, p, p), dim=0)
-    table_b = torch.stack((p, p, t, v, v, q), dim=0)
-    idx = i.unsqueeze(0)
-    return torch.stack(
-        [tab.gather(0, idx).squeeze(0) for tab in (table_r, table_g, table_b)], dim=-3
-    )
+def _jitter_one_(img: NDArray[np.float32], order: Sequence[int], factors: Sequence[float]) -> None:
+    for op in order:
+        f = float(factors[op])
+        if op == 0:
+            _blend_(img, 0.0, f)
+        elif op == 1:  # mean of the greyscale = the luma of the channel means
+            mean = float(_LUMA[0] @ img.reshape(-1, 3).mean(axis=0, dtype=np.float64))
+            _blend_(img, mean, f)
+        elif op == 2:
+            _blend_(img, _grey(img), f)
+        elif op == 3:
+            hsv = np.asarray(cv2.cvtColor(img, cv2.COLOR_RGB2HSV), np.float32)  # H in degrees
+            hsv[..., 0] = np.mod(hsv[..., 0] + np.float32(360.0 * f), np.float32(360.0))
+            img[...] = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
+        else:
+            raise UsageError(f"jitter order {list(order)}: expected a permutation of 0..3")
 
 
 def color_jitter(
-    img: torch.Tensor,
+    img: NDArray[Any],
     order: Sequence[int],
     brightness: float,
     contrast: float,
     saturation: float,
     hue: float,
-) -> torch.Tensor:
-    """torchvision ``ColorJitter``'s operations on float RGB ``(..., 3, H, W)`` in [0, 1].
+) -> NDArray[np.float32]:
+    """torchvision ``ColorJitter``'s operations on float RGB ``(..., H, W, 3)`` in [0, 1]
+    (returns a new float32 array; every leading index is one image).
 
     ``order`` is a permutation of ``0..3`` = brightness, contrast, saturation, hue (as
     ``ColorJitter.get_params``'s ``fn_idx``).  Brightness blends with black, contrast with the
-    mean of the frame's greyscale (one mean per ``(3, H, W)`` image), saturation with its
-    greyscale, each ``clamp(f·img + (1 − f)·other, 0, 1)``; hue adds ``hue`` (turns) to H in
-    HSV, modulo 1.
+    mean of the image's greyscale (one mean per image), saturation with its greyscale, each
+    ``clamp(f·img + (1 − f)·other, 0, 1)``; hue adds ``hue`` turns to H in HSV, modulo 1
+    (OpenCV's float HSV, the same definition as torchvision's ``_rgb2hsv``/``_hsv2rgb``).
     """
-    out = img
-    for op in order:
-        if op == 0:
-            out = _blend(out, torch.zeros_like(out), brightness)
-        elif op == 1:
-            mean = _grey(out).mean(dim=(-3, -2, -1), keepdim=True)
-            out = _blend(out, mean, contrast)
-        elif op == 2:
-            out = _blend(out, _grey(out), saturation)
-        elif op == 3:
-            hsv = _rgb_to_hsv(out)
-            h, s, v = hsv.unbind(dim=-3)
-            out = _hsv_to_rgb(torch.stack(((h + hue) % 1.0, s, v), dim=-3))
-        else:
-            raise UsageError(f"jitter order {list(order)}: expected a permutation of 0..3")
+    if sorted(order) != [0, 1, 2, 3]:
+        raise UsageError(f"jitter order {list(order)}: expected a permutation of 0..3")
+    out = np.array(img, dtype=np.float32, order="C", copy=True)
+    flat = out.reshape(-1, *out.shape[-3:])
+    factors = (brightness, contrast, saturation, hue)
+    for k in range(flat.shape[0]):
+        _jitter_one_(flat[k], order, factors)
     return out
 
 
@@ -383,66 +372,116 @@ class TripletDataset(torch.utils.data.Dataset[dict[str, Any]]):
             cx = w - 1 - cx
         return float(fx), float(fy), float(cx), float(cy)
 
-    def _valid(self, j: int) -> NDArray[np.uint8]:
-        if self.has_valid:
-            return np.asarray(self.domain.read("valid", j), dtype=np.uint8)
+    def _read(self, requests: list[tuple[str, NDArray[np.int64]]]) -> list[NDArray[Any]]:
+        """``(array or layer, frames)`` → ``(len(frames), H, W[, C])`` each, fetched
+        concurrently in one Zarr event-loop round trip, consecutive frames as one slice
+        (each hop and each request cost more than the decoding on a busy machine).  Any
+        failure falls back to :meth:`Domain.read` plane by plane, which names the damage; an
+        all-zero image plane is re-read that way too (a deleted shard reads as fill)."""
+        dom = self.domain
+
+        def slow(name: str, ids: NDArray[np.int64]) -> NDArray[Any]:
+            return np.stack([np.asarray(dom.read(name, int(j))) for j in ids])
+
+        try:
+            arrays, sels = [], []
+            for name, ids in requests:
+                a = dom.array(name).async_array
+                lo = int(ids.min())
+                if np.array_equal(np.sort(ids), np.arange(lo, lo + len(ids))):
+                    arrays.append(a)
+                    sels.append([slice(lo, lo + len(ids))])
+                else:  # frames apart: one request each, still in the same round trip
+                    arrays.append(a)
+                    sels.append([slice(int(j), int(j) + 1) for j in ids])
+
+            async def fetch() -> list[Any]:
+                return await asyncio.gather(
+                    *[a.getitem(sel) for a, group in zip(arrays, sels, strict=True)
+                      for sel in group]
+                )
+
+            got = iter(zarr_sync(fetch()))
+            out = []
+            for (_, ids), group in zip(requests, sels, strict=True):
+                block = np.concatenate([np.asarray(next(got)) for _ in group])
+                out.append(block[ids - int(ids.min())] if len(group) == 1 else block)
+        except Exception:
+            return [slow(name, ids) for name, ids in requests]
+        for k, (name, ids) in enumerate(requests):
+            if name == "image":
+                for f, j in enumerate(ids):
+                    if not out[k][f].any():
+                        out[k][f] = np.asarray(dom.read(name, int(j)))
+        return out
+
+    def _valid_from_size(self, ids: NDArray[np.int64]) -> NDArray[np.uint8]:
         ch, cw = self.canvas
-        out = np.zeros((ch, cw), dtype=np.uint8)
-        w, h = self._wh[j]
-        out[:h, :w] = 1
+        out = np.zeros((len(ids), ch, cw), dtype=np.uint8)
+        for f, j in enumerate(ids):
+            w, h = self._wh[j]
+            out[f, :h, :w] = 1
         return out
 
     def __getitem__(self, i: int) -> dict[str, Any]:
         if not -len(self) <= i < len(self):
             raise IndexError(f"TripletDataset({self.name!r}): item {i} outside [0, {len(self)})")
         i = int(i) % len(self)
-        dom, ids, target = self.domain, self.frame_ids[i], int(self.indices[i])
+        ids, target = self.frame_ids[i], int(self.indices[i])
         aug = self.augmentation(i)
         resize = self.size != self.canvas
+        h, w = self.size
 
-        rgb = np.stack([dom.read("image", int(j)) for j in ids])  # (F, H, W, 3) uint8
-        image = torch.from_numpy(rgb).permute(0, 3, 1, 2).float().div_(255.0)
-        valid = torch.from_numpy(np.stack([self._valid(int(j)) for j in ids])[:, None]).float()
+        tgt = np.array([target], dtype=np.int64)
+        requests = [("image", ids)] + ([("valid", ids)] if self.has_valid else [])
         if self.motion_layer is not None:
-            m = np.asarray(dom.read(self.motion_layer, target))
-            motion = torch.from_numpy((m.reshape(m.shape[0], m.shape[1], -1) > 0).any(-1))
-            motion = motion[None, None].float()
-        else:
-            motion = None
+            requests.append((self.motion_layer, tgt))
+        if self.has_depth:
+            requests.append(("depth", tgt))
+        planes = self._read(requests)
+        rgb = planes.pop(0)  # (F, H, W, 3) uint8
+        valid_u8 = planes.pop(0) if self.has_valid else self._valid_from_size(ids)
+        valid = valid_u8[:, None].astype(np.float32)  # (F, 1, H, W)
+        rest = [p[0] for p in planes]
+        motion = np.zeros((1, h, w), np.float32)
+        if self.motion_layer is not None:
+            m = rest.pop(0).reshape(*self.canvas, -1)
+            motion = np.any(m > 0, axis=-1)[None].astype(np.float32)
+            if resize:
+                motion = _resize_nearest(torch.from_numpy(motion)[None], self.size)[0].numpy()
         depth = None
         if self.has_depth:
-            d = np.asarray(dom.read("depth", target), dtype=np.float32)
+            d = np.asarray(rest.pop(0), dtype=np.float32)
             if resize and self._sparse[target]:
-                d = rerasterize_depth(d, *self.size)
-            depth = torch.from_numpy(np.ascontiguousarray(d))[None, None]
-            if resize and not self._sparse[target]:
-                depth = _resize_nearest(depth, self.size)
+                d = rerasterize_depth(d, h, w)
+            elif resize:
+                d = _resize_nearest(torch.from_numpy(d)[None, None], self.size)[0, 0].numpy()
+            depth = d[None]
 
         if resize:
-            image = _resize_rgb(image, self.size)
-            valid = _resize_nearest(valid, self.size)
-            if motion is not None:
-                motion = _resize_nearest(motion, self.size)
+            chw = torch.from_numpy(rgb).permute(0, 3, 1, 2).float().div_(255.0)
+            img = _resize_rgb(chw, self.size).permute(0, 2, 3, 1).numpy()
+            valid = _resize_nearest(torch.from_numpy(valid), self.size).numpy()
+        else:
+            img = np.divide(rgb, np.float32(255.0), dtype=np.float32)  # as torchvision's to_tensor
         if aug.flip:
-            image, valid = image.flip(-1), valid.flip(-1)
-            motion = None if motion is None else motion.flip(-1)
-            depth = None if depth is None else depth.flip(-1)
+            img, valid, motion = img[:, :, ::-1], valid[..., ::-1], motion[..., ::-1]
+            depth = None if depth is None else depth[..., ::-1]
         if aug.jitter is not None:
-            image = color_jitter(image, *aug.jitter)
+            img = color_jitter(img, *aug.jitter)
 
         k, inv_k = intrinsics_pyramid(*self.intrinsics(i, flip=aug.flip))
-        h, w = self.size
         item: dict[str, Any] = {
-            "image": image.contiguous(),
+            "image": torch.from_numpy(np.ascontiguousarray(img.transpose(0, 3, 1, 2))),
             "K": k,
             "inv_K": inv_k,
-            "valid": valid.contiguous(),
-            "motion": (torch.zeros(1, h, w) if motion is None else motion[0].contiguous()),
+            "valid": torch.from_numpy(np.ascontiguousarray(valid)),
+            "motion": torch.from_numpy(np.ascontiguousarray(motion)),
             "index": target,
             "domain": self.name,
         }
         if depth is not None:
-            item["depth"] = depth[0].contiguous()
+            item["depth"] = torch.from_numpy(np.ascontiguousarray(depth))
         return item
 
     def __repr__(self) -> str:

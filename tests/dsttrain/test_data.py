@@ -84,6 +84,11 @@ def test_item_without_augmentation_is_the_stored_triplet(dom: Domain) -> None:
     assert item["valid"].shape == (3, 1, H, W) and bool((item["valid"] == 1).all())
     k = item["K"][0].numpy()
     np.testing.assert_allclose(k[:3, :3], [[30, 0, 10], [0, 28, 5], [0, 0, 1]], rtol=1e-6)
+    # frames apart (offsets −2, 0, +2) come in offsets order too
+    apart = TripletDataset(dom, augment=False, offsets=(2, 0, -2), motion_layer="motion")
+    assert apart.frame_ids.tolist()[0] == [4, 2, 0]
+    torch.testing.assert_close(apart[0]["image"], _raw(dom, [4, 2, 0]), rtol=0, atol=0)
+    np.testing.assert_array_equal(apart[0]["motion"][0].numpy(), dom.read("motion", 2))
 
 
 def test_K_is_rescaled_per_half_pixel_convention_at_each_scale(dom: Domain) -> None:
@@ -222,8 +227,9 @@ def test_jitter_recomputed_from_the_draw(dom: Domain) -> None:
     i = _find(ds, lambda a: a.jitter is not None and a.flip)
     aug = ds.augmentation(i)
     assert aug.jitter is not None
-    expect = color_jitter(_raw(dom, ds.frame_ids[i]).flip(-1), *aug.jitter)
-    torch.testing.assert_close(ds[i]["image"], expect, rtol=0, atol=1e-6)
+    raw = _raw(dom, ds.frame_ids[i]).flip(-1).permute(0, 2, 3, 1).numpy()  # (F, H, W, 3)
+    expect = color_jitter(raw, *aug.jitter).transpose(0, 3, 1, 2)
+    np.testing.assert_allclose(ds[i]["image"].numpy(), expect, rtol=0, atol=1e-6)
 
 
 def test_draws_follow_monodepth2_ranges_and_probabilities(dom: Domain) -> None:
@@ -263,14 +269,22 @@ def test_color_jitter_matches_an_independent_implementation(
     order: list[int], b: float, c: float, s: float, h: float, seed: int
 ) -> None:
     rng = np.random.default_rng(seed)
-    img = rng.random((3, 5, 6))
+    img = rng.random((3, 5, 6)).astype(np.float32).astype(np.float64)
     img[:, 0, 0] = 0.5  # a grey pixel (hue undefined)
-    img[:, 0, 1] = [1.0, 0.2, 0.2]  # pure-ish red, max at r
+    img[:, 0, 1] = [1.0, 0.2, 0.2]  # max at r
+    img[:, 0, 2] = [0.1, 0.9, 0.3]  # max at g
+    img[:, 0, 3] = [0.2, 0.3, 0.8]  # max at b
     expect = img.copy()
     for op in order:
         expect = _np_jitter(expect, op, (b, c, s, h)[op])
-    got = color_jitter(torch.from_numpy(img), order, b, c, s, h).numpy()
-    np.testing.assert_allclose(got, expect, atol=1e-9)
+    two = np.stack([img, img[:, ::-1]]).transpose(0, 2, 3, 1)  # (2, H, W, 3): two images
+    got = color_jitter(two, order, b, c, s, h)
+    assert got.dtype == np.float32
+    np.testing.assert_allclose(got[0].transpose(2, 0, 1), expect, atol=2e-5)
+    second = two[1].transpose(2, 0, 1)
+    for op in order:
+        second = _np_jitter(second, op, (b, c, s, h)[op])
+    np.testing.assert_allclose(got[1].transpose(2, 0, 1), second, atol=2e-5)
 
 
 # -- selection --------------------------------------------------------------------------
@@ -357,3 +371,17 @@ def test_non_persistent_fork_workers(dom: Domain) -> None:
     got = _loader_items(ds, "fork", 2, persistent=False)
     for r, g in zip(ref, got, strict=True):
         torch.testing.assert_close(r["image"], g["image"], rtol=0, atol=0)
+
+
+def test_damaged_store_is_reported_not_streamed_as_zeros(dom: Domain) -> None:
+    from dstdata.errors import CorruptStoreError
+    from dstdata.store.damage import shard_file
+
+    path = Path(dom.store.url) / shard_file(dom, "image", 1)
+    path.unlink()  # frames 0..3 of the image now read as fill values
+    with pytest.raises(CorruptStoreError, match="image"):
+        TripletDataset(dom, augment=False)[0]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(b"not a shard")
+    with pytest.raises(CorruptStoreError, match="image"):
+        TripletDataset(dom, augment=False)[0]
