@@ -54,6 +54,11 @@ def read_rgb(path: Path, *, frame: str | None = None,
     img: Any = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
         raise CorruptFileError(f"{where(path, frame, 'image')}: cannot be decoded as an image")
+    if _truncated_jpeg(path):  # libjpeg decodes a cut-off file with a warning, grey below
+        raise CorruptFileError(
+            f"{where(path, frame, 'image')}: JPEG is truncated (no end-of-image marker in its "
+            "last 4 KiB); expected a whole file, copy it again from the dataset"
+        )
     rgb: NDArray[np.uint8] = np.ascontiguousarray(img[:, :, ::-1])
     if size is not None and (rgb.shape[1], rgb.shape[0]) != tuple(size):
         raise CorruptFileError(
@@ -61,6 +66,18 @@ def read_rgb(path: Path, *, frame: str | None = None,
             f"{size[0]}x{size[1]} from the calibration"
         )
     return rgb
+
+
+def _truncated_jpeg(path: Path) -> bool:
+    """True for a JPEG (by its start-of-image marker) without an end-of-image marker near its
+    end: cut off while copying or downloading."""
+    with path.open("rb") as f:
+        if f.read(2) != b"\xff\xd8":
+            return False
+        f.seek(0, os.SEEK_END)
+        f.seek(max(0, f.tell() - 4096))
+        tail = f.read()
+    return b"\xff\xd9" not in tail
 
 
 def read_png_uint16(path: Path, *, frame: str | None = None, field: str = "depth",
