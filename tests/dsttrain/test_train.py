@@ -251,3 +251,28 @@ def test_ctrl_c_writes_a_checkpoint_and_exits_130(tmp_path: Path) -> None:
     ckpt = load_checkpoint(run / "checkpoints" / "last.pt")
     rows = read_log(run)
     assert ckpt["step"] == len(rows) >= 1 and rows[-1]["step"] == ckpt["step"]
+
+
+# ----------------------------------------------------------------------------- learning
+
+
+@pytest.mark.slow
+def test_training_on_the_synthetic_world_lowers_the_losses(tmp_path: Path) -> None:
+    """30 self-supervised steps on a rendered drive lower the photometric loss; 15 supervised
+    steps lower the L1 (the full check with AbsRel is bench/experiment_train_synth.py)."""
+    from dstdata.synth import SynthConfig, record
+    from dstdata.synth.frames import recording_frames
+
+    store = create_store(tmp_path / "store")
+    frames = recording_frames(record("kitti", SynthConfig(frames=8, size=(128, 64))),
+                              camera="image_02", max_depth_m=80.0)
+    write_frames(store, "w", frames, spec=spec_for_frames(frames, shard_frames=8))
+    base = dict(store=store.url, domains=("w",), batch=2, pose_encoder="mobilenetv2")
+    train(TrainConfig(mode="self", out=str(tmp_path / "self"), steps=30, **base),  # type: ignore[arg-type]
+          progress=False)
+    photo = [r["photometric"] for r in read_log(tmp_path / "self")]
+    assert np.mean(photo[-10:]) < 0.95 * np.mean(photo[:5]), photo
+    train(TrainConfig(mode="sup", out=str(tmp_path / "sup"), steps=15, **base),  # type: ignore[arg-type]
+          progress=False)
+    l1 = [r["loss"] for r in read_log(tmp_path / "sup")]
+    assert np.mean(l1[-5:]) < 0.8 * np.mean(l1[:3]), l1
