@@ -110,7 +110,8 @@ def timed_ingest(source: KittiSource, url: Path, workers: int,
                  codecs: dict[str, str] | None = None) -> tuple[float, float]:
     shutil.rmtree(url, ignore_errors=True)
     t0, c0 = time.perf_counter(), cpu_now()
-    ingest(source, create_store(url), "kitti", workers=workers, codecs=codecs)
+    kw = {"codecs": codecs} if codecs else {}  # (older engines take no codecs)
+    ingest(source, create_store(url), "kitti", workers=workers, **kw)
     return time.perf_counter() - t0, cpu_now() - c0
 
 
