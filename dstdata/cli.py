@@ -460,6 +460,75 @@ def _cmd_segment(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- masks --------------------------------------------------------------------------------
+def _add_masks(sub: argparse._SubParsersAction) -> None:
+    from dstdata.motion import CRITERIA, MaskParams
+
+    d = MaskParams()
+    p = sub.add_parser(
+        "masks",
+        help="local-motion masks (layer masks/motion): vehicles whose self-supervised and "
+        "supervised depths disagree after road-median normalisation",
+    )
+    p.add_argument("store", help="store path or fsspec URL")
+    p.add_argument("--domain", required=True)
+    p.add_argument("--unsup", required=True, help="self-supervised depth layer, e.g. pred/self")
+    p.add_argument("--sup", required=True, help="supervised depth layer (or array), e.g. pred/sup")
+    p.add_argument("--semantic", help="trainId layer (default seg/semantic, else semantic)")
+    p.add_argument("--instance", help="instance layer (default seg/instance, else instance)")
+    p.add_argument("--C", type=float, default=d.C, help=f"cutoff (default {d.C:g})")
+    p.add_argument(
+        "--R", type=float, default=d.R, help=f"percent of a vehicle's pixels (default {d.R:g})"
+    )
+    p.add_argument("--criterion", choices=CRITERIA, default=d.criterion)
+    p.add_argument("--min-road-px", type=int, default=d.min_road_px,
+                   help=f"fewer road pixels: no mask, reported (default {d.min_road_px})")
+    p.add_argument("--min-vehicle-px", type=int, default=d.min_vehicle_px,
+                   help=f"smaller vehicles are not judged (default {d.min_vehicle_px})")
+    p.add_argument("--dilate", type=int, default=d.dilate, help="grow the mask by PX pixels")
+    p.add_argument("--out", default="masks/motion", help="layer to write (default masks/motion)")
+    p.add_argument("--overwrite", action="store_true", help="replace a layer with other content")
+    p.set_defaults(handler=_cmd_masks)
+
+
+def _cmd_masks(args: argparse.Namespace) -> int:
+    from dstdata.motion import MaskParams, motion_masks
+    from dstdata.store import open_store
+
+    params = MaskParams(
+        C=args.C,
+        R=args.R,
+        criterion=args.criterion,
+        min_road_px=args.min_road_px,
+        min_vehicle_px=args.min_vehicle_px,
+        dilate=args.dilate,
+    )
+    domain = open_store(args.store).domain(args.domain)
+    res = motion_masks(
+        domain,
+        unsup=args.unsup,
+        sup=args.sup,
+        semantic=args.semantic,
+        instance=args.instance,
+        params=params,
+        out=args.out,
+        overwrite=args.overwrite,
+        progress=_progress(len(domain), f"masks {args.domain}"),
+    )
+    rep = res.report
+    state = "already holds these masks; unchanged" if res.unchanged else "written"
+    print(
+        f"layer {res.name} of domain {args.domain}: {res.frames} frames, "
+        f"{rep.get('flagged_total', 0)} vehicle(s) masked in "
+        f"{sum(1 for c in rep.get('flagged_per_frame', []) if c)} frame(s), {state}"
+    )
+    if rep.get("no_road_count"):
+        shown = ", ".join(rep["no_road"][:10]) + (" …" if rep["no_road_count"] > 10 else "")
+        print(f"{rep['no_road_count']} frame(s) with fewer than {params.min_road_px} road "
+              f"pixels got no mask: {shown}")
+    return 0
+
+
 # -- demo ---------------------------------------------------------------------------------
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -590,6 +659,7 @@ COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_ingest,
     _add_layers,
     _add_lease,
+    _add_masks,
     _add_repair,
     _add_segment,
     _add_show,

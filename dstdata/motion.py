@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -46,6 +46,7 @@ __all__ = [
     "motion_mask",
     "motion_masks",
     "road_normalise",
+    "static_scene_depth",
 ]
 
 log = logging.getLogger(__name__)
@@ -284,6 +285,30 @@ def apparent_depth_factor(ego_speed: float, object_speed: float) -> float:
             "expected a finite ego speed > 0 and a finite object speed"
         )
     return math.inf if v >= u else u / (u - v)
+
+
+def static_scene_depth(
+    depth: F,
+    instance: NDArray[np.integer[Any]],
+    factors: Mapping[int, float],
+    *,
+    far_m: float = 1000.0,
+) -> NDArray[np.float32]:
+    """What an ideal self-supervised network would predict under the static-scene
+    assumption: ``depth`` ``(H, W)`` (metres, 0 = none) with the pixels of each instance id
+    in ``factors`` multiplied by its :func:`apparent_depth_factor`, capped at ``far_m`` (the
+    network's far limit; an infinite factor gives ``far_m``).  Pixels without depth stay 0.
+    Used to test and benchmark :func:`motion_mask` on worlds whose motion is known."""
+    d = np.asarray(depth, dtype=np.float64)
+    out = d.copy()
+    inst = np.asarray(instance)
+    for i, f in factors.items():
+        px = (inst == i) & (d > 0)
+        if f <= 0 or math.isnan(f):
+            raise InvalidValueError(f"static_scene_depth: factor {f!r} of instance {i}, "
+                                    "expected > 0 (inf allowed)")
+        out[px] = far_m if math.isinf(f) else np.minimum(d[px] * f, far_m)
+    return out.astype(np.float32)
 
 
 # ------------------------------------------------------------------------ on a domain
