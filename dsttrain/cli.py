@@ -12,6 +12,11 @@ a parser builder and a function there):
 * ``dsttrain evaluate STORE --domain TGT --pred pred/NAME (--scale fit.json | --median-scaling)
   [--split test] [--crop ...] [--cap 80] [--native] --out metrics.json [--per-frame f.csv]``
   → the Table-1 row as JSON (naming what was scored) and as Markdown (``metrics.md`` beside)
+* ``dsttrain run CONFIG.toml --out RUN [--from STAGE] [--until STAGE]`` — the whole recipe as
+  named stages, resumable (see :mod:`dsttrain.pipeline`, ``docs/pipeline.md``); exit 130 when
+  a stage was interrupted
+* ``dsttrain demo --out DIR [--steps N] [--overwrite]`` — the recipe on the synthetic world
+  (see :mod:`dsttrain.demo`)
 * ``dsttrain train STORE --domains A,B --mode self|sup --out RUN [--split S] [--steps N |
   --epochs E] [--size HxW] [--batch 4] [--lr 1e-4] [--lr-drop-epoch 15 --lr-drop 0.1]
   [--motion-layer NAME] [--encoder-weights FILE] [--pose-encoder resnet18|mobilenetv2]
@@ -50,6 +55,7 @@ from numpy.typing import NDArray
 
 from dstdata.errors import DstDataError, InvalidValueError, MissingFileError, UsageError
 from dsttrain.metrics import CROPS, evaluate_depth
+from dsttrain.pipeline.cli import build_demo, build_run, cmd_demo, cmd_run
 from dsttrain.scale import fit_scale
 
 __all__ = ["COMMANDS", "NpzImages", "main"]
@@ -409,6 +415,9 @@ COMMANDS: dict[str, tuple[str, Builder, Command]] = {
     "fit-scale": ("fit G_dscale (GT on predicted depth) over a split", _build_fit_scale,
                   _cmd_fit_scale),
     "evaluate": ("depth metrics of predictions against GT", _build_evaluate, _cmd_evaluate),
+    "run": ("run the recipe's stages from a config (resumable)", build_run, cmd_run),
+    "demo": ("the whole recipe on a synthetic source and target, at a small size",
+             build_demo, cmd_demo),
     "train": ("train depth (and pose) networks on mixed store domains", _build_train,
               _cmd_train),
     "predict": ("write a run's depth predictions into the store as layer pred/NAME",

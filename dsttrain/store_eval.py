@@ -291,7 +291,10 @@ def fit_scale_store(
     if plot is not None:
         from dsttrain.report import plot_scale_fit  # local: matplotlib is slow to import
 
-        plot_scale_fit(pred, gt, fit, plot, filtered=filtered)
+        x_max = None
+        if not (math.isfinite(fit.G_dscale) and fit.G_dscale > 0):  # no depth signal yet
+            x_max = max(float(p.max()) for p in pred) or 1.0
+        plot_scale_fit(pred, gt, fit, plot, filtered=filtered, x_max=x_max)
     return FitResult(fit, filtered, s.url, domain, split, layer, len(indices),
                      None if plot is None else str(plot))
 

@@ -1,0 +1,140 @@
+"""The README's main job: the whole recipe on the synthetic world (``dsttrain demo``).
+
+1. Write two synthetic drives sets in vKITTI2's layout (the only layout that ships exact
+   semantic and instance labels, so segmentation is **copied from those labels**, not run
+   through a model): a KITTI-like *source* (vKITTI2's native KITTI camera, ≈ 81° horizontal
+   FOV, 1.58 m high; depth GT used for training and for the scale fit) and a DDAD-front-like
+   *target* (47° horizontal FOV, DDAD's 1.59 aspect, 1.9 m high; its GT is only used for
+   scoring).  Three sequences each: the first two are the ``train`` split, the last ``test``.
+2. Ingest both (the planned frames carry their split), then run the recipe
+   (:mod:`dsttrain.pipeline`) with :data:`DEMO_CONFIG` at a small size: ``adjust`` →
+   ``train-self`` → … → ``report``.
+3. Print the Table-1 row and where ``report.md`` is.
+
+Everything lives under ``DIR``: ``raw/`` (layouts), ``store/``, ``run/`` (the pipeline run),
+``demo.toml`` (the configuration used).  A rerun resumes / skips what is done.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from dstdata.ingest import ingest
+from dstdata.sources import open_source
+from dstdata.store import create_store
+from dstdata.synth import SynthConfig, synthesize
+
+__all__ = ["DEMO_CONFIG", "DemoResult", "run_demo"]
+
+#: source and target rigs ``(W, H)``: KITTI's aspect at a third of its width; DDAD's front
+#: camera's aspect at an eighth.
+SOURCE_SIZE = (416, 128)
+TARGET_SIZE = (256, 160)
+FRAMES = 16  # per sequence
+SEQUENCES = 3  # the last one is the test split
+DEFAULT_STEPS = 60
+
+DEMO_CONFIG = """\
+# dsttrain demo: the recipe on the synthetic world at a small size (docs/pipeline.md)
+[run]
+store = "{store}"
+source = "source"
+target = "target"
+tag = "demo"
+seed = 0
+device = "{device}"
+
+[adjust]
+method = "fov"
+canvas = [{tw}, {th}]
+
+[train]
+size = [{th}, {tw}]
+batch = 4
+lr = 2e-4
+lr_drop_epoch = 1000
+checkpoint_every = 20
+
+[train_self]
+steps = {steps}
+
+[train_sup]
+steps = {steps}
+
+[train_self_masked]
+steps = {steps}
+
+[segment]
+labels = true
+
+[masks]
+C = 1.5
+R = 10.0
+min_road_px = 200
+
+[fit_scale]
+split = "test"
+filter = 0.15
+max_points = 2000000
+
+[evaluate]
+split = "test"
+"""
+
+
+@dataclass(frozen=True)
+class DemoResult:
+    """The Markdown Table-1 row(s), ``report.md`` and the run folder."""
+
+    table: str
+    report: Path
+    run: Path
+
+
+def _ingest(store_url: str, raw: Path, name: str) -> None:
+    src = open_source("vkitti2", raw)
+    refs = src.plan()
+    seqs = sorted({r.sequence for r in refs})
+    test = set(seqs[-1:])
+    refs = [replace(r, split="test" if r.sequence in test else "train") for r in refs]
+    from dstdata.store import open_store
+
+    ingest(src, open_store(store_url), name, refs=refs, shard_frames=8)
+
+
+def run_demo(out: str | Path, *, steps: int | None = None, overwrite: bool = False,
+             device: str = "cpu", frames: int = FRAMES, seed: int = 0) -> DemoResult:
+    """Build ``out`` (see the module docstring) and run the recipe; returns the table."""
+    from dsttrain.pipeline import load_config, run_pipeline
+
+    root = Path(out)
+    if overwrite and root.exists():
+        shutil.rmtree(root)
+    root.mkdir(parents=True, exist_ok=True)
+    raw = root / "raw"
+    rigs = {
+        "source": SynthConfig(frames=frames, sequences=SEQUENCES, seed=seed, size=SOURCE_SIZE),
+        "target": SynthConfig(frames=frames, sequences=SEQUENCES, seed=seed + 1,
+                              size=TARGET_SIZE, fov_deg=47.0, camera_height_m=1.9),
+    }
+    store = create_store(root / "store")
+    for name, cfg in rigs.items():
+        if not (raw / name).exists():
+            synthesize("vkitti2", raw / name, cfg)
+        _ingest(store.url, raw / name, name)
+    text = DEMO_CONFIG.format(store=(root / "store").as_posix(), device=device,
+                              tw=TARGET_SIZE[0], th=TARGET_SIZE[1],
+                              steps=steps or DEFAULT_STEPS)
+    config_path = root / "demo.toml"
+    config_path.write_text(text)
+    run = root / "run"
+    run_pipeline(load_config(config_path), str(run))
+    from dsttrain.pipeline.report import table1_rows
+    from dsttrain.report import metrics_table
+
+    rows = json.loads((run / "evaluate" / "metrics.json").read_text())
+    table = metrics_table(table1_rows(rows))
+    return DemoResult(table, run / "report.md", run)

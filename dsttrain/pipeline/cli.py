@@ -1,0 +1,57 @@
+"""``dsttrain run`` and ``dsttrain demo``: argument builders and handlers (registered in
+:data:`dsttrain.cli.COMMANDS`)."""
+
+from __future__ import annotations
+
+import argparse
+
+__all__ = ["build_demo", "build_run", "cmd_demo", "cmd_run"]
+
+
+def build_run(p: argparse.ArgumentParser) -> None:
+    from dsttrain.pipeline.stages import STAGE_NAMES
+
+    p.add_argument("config", metavar="CONFIG.toml", help="the recipe (docs/pipeline.md)")
+    p.add_argument("--out", required=True, metavar="RUN",
+                   help="run folder: stages.json, one folder per stage, report.md")
+    p.add_argument("--from", dest="start", default=None, metavar="STAGE", choices=STAGE_NAMES,
+                   help="redo this stage and run the later ones (earlier ones must be done)")
+    p.add_argument("--until", default=None, metavar="STAGE", choices=STAGE_NAMES,
+                   help="stop after this stage")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from dsttrain.pipeline import StageInterrupted, load_config, run_pipeline
+
+    config = load_config(args.config)
+    try:
+        summary = run_pipeline(config, args.out, start=args.start, until=args.until)
+    except (StageInterrupted, KeyboardInterrupt) as exc:
+        print(f"interrupted: {exc or 'Ctrl-C'}; rerun the same command to resume")
+        return 130
+    print(f"ran {summary.ran or 'nothing'}; unchanged {summary.skipped or 'nothing'}")
+    print(f"wrote {args.out}/stages.json")
+    return 0
+
+
+def build_demo(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="writes DIR/raw (synthetic layouts), DIR/store, DIR/run")
+    p.add_argument("--steps", type=int, default=None,
+                   help="optimiser steps of each training (default: the demo's)")
+    p.add_argument("--overwrite", action="store_true", help="start DIR afresh")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from dsttrain.demo import run_demo
+
+    try:
+        result = run_demo(args.out, steps=args.steps, overwrite=args.overwrite,
+                          device=args.device)
+    except KeyboardInterrupt:
+        print("interrupted; rerun the same command to resume")
+        return 130
+    print(result.table)
+    print(f"report: {result.report}")
+    return 0

@@ -1,0 +1,296 @@
+"""The recipe's configuration: frozen dataclasses read from TOML (``dsttrain run CONFIG.toml``).
+
+One dataclass per TOML table; every key is documented in ``docs/pipeline.md``.  Unknown tables
+or keys, and values of the wrong type, are :class:`~dstdata.errors.InvalidValueError` naming
+the file, the key, the value and what was expected.  Relative paths (``run.store``, segmenter
+cards, encoder weights) are taken from the current directory, like command-line paths.
+
+:meth:`PipelineConfig.sections` gives each table as a plain dict without the keys that only
+say *how* a stage runs (:data:`EXECUTION_KEYS`: device, worker counts, progress bars), which
+is what the runner hashes: changing the device does not redo a stage, changing a parameter does.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+import types
+import typing
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any, Union
+
+from dstdata.errors import InvalidValueError, MissingFileError
+
+__all__ = [
+    "EXECUTION_KEYS",
+    "AdjustSection",
+    "EvaluateSection",
+    "FitScaleSection",
+    "LengthSection",
+    "MasksSection",
+    "PipelineConfig",
+    "PredictSection",
+    "RunSection",
+    "SegmentSection",
+    "TrainSection",
+    "load_config",
+]
+
+#: Keys that change how a stage runs but not what it computes (left out of the input hashes):
+#: ``(table, key)``, ``"*"`` for every table.
+EXECUTION_KEYS = frozenset({("*", "device"), ("*", "workers"), ("*", "progress"),
+                            ("predict", "batch"), ("segment", "batch")})
+
+
+@dataclass(frozen=True)
+class RunSection:
+    """``[run]``: the store and its two native domains."""
+
+    store: str
+    source: str
+    target: str
+    tag: str | None = None
+    seed: int = 0
+    device: str = "cpu"
+    progress: bool = True
+
+
+@dataclass(frozen=True)
+class AdjustSection:
+    """``[adjust]``: source → target canvas (the method or its naive ablations)."""
+
+    method: str = "fov"
+    canvas: tuple[int, int] | None = None
+    source_out: str | None = None
+    target_out: str | None = None
+    workers: int = 1
+
+    def __post_init__(self) -> None:
+        if self.method not in ("fov", "naive-crop", "naive-resize"):
+            raise InvalidValueError(f"[adjust] method = {self.method!r}; expected 'fov', "
+                                    "'naive-crop' or 'naive-resize'")
+        if self.canvas is not None and (len(self.canvas) != 2 or min(self.canvas) <= 0):
+            raise InvalidValueError(f"[adjust] canvas = {list(self.canvas)}; expected [W, H] "
+                                    "in pixels, both positive")
+
+
+@dataclass(frozen=True)
+class TrainSection:
+    """``[train]``: what the three trainings share (see :class:`dsttrain.config.TrainConfig`)."""
+
+    size: tuple[int, int] | None = None
+    batch: int = 4
+    lr: float = 1e-4
+    lr_drop_epoch: int = 15
+    lr_drop: float = 0.1
+    encoder: str = "mobilenetv2"
+    encoder_weights: str | None = None
+    pose_encoder: str = "resnet18"
+    pose_weights: str | None = None
+    max_depth: float = 80.0
+    augment: bool = True
+    split: str | None = "train"
+    deterministic: bool = False
+    checkpoint_every: int | None = None
+    workers: int = 0
+
+
+@dataclass(frozen=True)
+class LengthSection:
+    """``[train_self]``, ``[train_sup]``, ``[train_self_masked]``: each training's length."""
+
+    steps: int | None = None
+    epochs: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.steps is not None and self.epochs is not None:
+            raise InvalidValueError(f"steps = {self.steps} and epochs = {self.epochs}: give one")
+
+
+@dataclass(frozen=True)
+class PredictSection:
+    """``[predict]``: the three prediction stages."""
+
+    batch: int = 8
+
+
+@dataclass(frozen=True)
+class SegmentSection:
+    """``[segment]``: domains with their own ``semantic`` labels copy them; the others run
+    the ONNX cards named here."""
+
+    model: str | None = None
+    instance_model: str | None = None
+    instances: str | None = None
+    labels: bool = True
+    batch: int = 4
+    workers: int = 0
+
+
+@dataclass(frozen=True)
+class MasksSection:
+    """``[masks]``: :class:`dstdata.motion.MaskParams`."""
+
+    C: float = 1.5
+    R: float = 10.0
+    criterion: str = "relative"
+    min_road_px: int = 500
+    min_vehicle_px: int = 20
+    dilate: int = 0
+
+
+@dataclass(frozen=True)
+class FitScaleSection:
+    """``[fit_scale]``: G_dscale on the (adjusted) source's split."""
+
+    split: str | None = "test"
+    method: str = "pairwise"
+    filter: float | None = 0.15
+    cap: float = 80.0
+    max_points: int = 16_000_000
+
+    def __post_init__(self) -> None:
+        if self.method not in ("pairwise", "origin"):
+            raise InvalidValueError(f"[fit_scale] method = {self.method!r}; expected "
+                                    "'pairwise' or 'origin'")
+
+
+@dataclass(frozen=True)
+class EvaluateSection:
+    """``[evaluate]``: the target's split, scored with the transferred G (and for comparison
+    median-scaled and with its own oracle G when it has GT)."""
+
+    split: str | None = "test"
+    crop: str = "none"
+    cap: float = 80.0
+    oracle: bool = True
+    source: bool = True
+
+    def __post_init__(self) -> None:
+        if self.crop not in ("garg", "eigen", "none"):
+            raise InvalidValueError(f"[evaluate] crop = {self.crop!r}; expected 'garg', "
+                                    "'eigen' or 'none'")
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """The whole recipe; ``path``/``text``: the TOML it came from (``RUN/config.toml``)."""
+
+    run: RunSection
+    adjust: AdjustSection = field(default_factory=AdjustSection)
+    train: TrainSection = field(default_factory=TrainSection)
+    train_self: LengthSection = field(default_factory=LengthSection)
+    train_sup: LengthSection = field(default_factory=LengthSection)
+    train_self_masked: LengthSection = field(default_factory=LengthSection)
+    predict: PredictSection = field(default_factory=PredictSection)
+    segment: SegmentSection = field(default_factory=SegmentSection)
+    masks: MasksSection = field(default_factory=MasksSection)
+    fit_scale: FitScaleSection = field(default_factory=FitScaleSection)
+    evaluate: EvaluateSection = field(default_factory=EvaluateSection)
+    path: str = ""
+    text: str = ""
+
+    def sections(self) -> dict[str, dict[str, Any]]:
+        """Every table as a dict, without :data:`EXECUTION_KEYS` (what the runner hashes)."""
+        out: dict[str, dict[str, Any]] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name in ("path", "text"):
+                continue
+            out[f.name] = {k: (list(v) if isinstance(v, tuple) else v)
+                           for k, v in asdict(value).items()
+                           if ("*", k) not in EXECUTION_KEYS
+                           and (f.name, k) not in EXECUTION_KEYS}
+        return out
+
+
+_TABLES = {f.name: f for f in fields(PipelineConfig) if f.name not in ("path", "text")}
+
+
+def _type_name(hint: Any) -> str:
+    return getattr(hint, "__name__", None) or str(hint).replace("typing.", "")
+
+
+def _coerce(value: Any, hint: Any, where: str) -> Any:
+    """``value`` checked against the annotation ``hint`` (None, bool, int, float, str,
+    tuple[int, int] and their unions)."""
+    origin = typing.get_origin(hint)
+    if origin in (Union, types.UnionType):
+        args = typing.get_args(hint)
+        errors = []
+        for arg in args:
+            try:
+                return _coerce(value, arg, where)
+            except InvalidValueError as exc:
+                errors.append(exc)
+        raise errors[-1]
+    if hint is type(None):
+        # TOML has no null: an optional key is left out; "" is accepted as "not set"
+        if value == "":
+            return None
+    elif hint is bool:
+        if isinstance(value, bool):
+            return value
+    elif hint is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+    elif hint is float:
+        if isinstance(value, int | float) and not isinstance(value, bool) \
+                and math.isfinite(value):
+            return float(value)
+    elif hint is str:
+        if isinstance(value, str):
+            return value
+    elif origin is tuple:
+        args = typing.get_args(hint)
+        if isinstance(value, list) and len(value) == len(args):
+            return tuple(_coerce(v, a, where) for v, a in zip(value, args, strict=True))
+    raise InvalidValueError(f"{where} = {value!r}; expected {_type_name(hint)}")
+
+
+def _section(cls: type, data: Any, where: str) -> Any:
+    if not isinstance(data, dict):
+        raise InvalidValueError(f"{where}: expected a table, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise InvalidValueError(f"{where}: unknown key(s) {unknown}; known keys: "
+                                f"{sorted(known)} (docs/pipeline.md)")
+    values = {k: _coerce(v, hints[k], f"{where}.{k}") for k, v in data.items()}
+    try:
+        return cls(**values)
+    except TypeError as exc:  # a required key missing
+        raise InvalidValueError(f"{where}: {exc}") from None
+    except InvalidValueError as exc:
+        raise InvalidValueError(f"{where}: {exc}") from None
+
+
+def parse_config(data: dict[str, Any], *, path: str = "<config>", text: str = ""
+                 ) -> PipelineConfig:
+    """A :class:`PipelineConfig` from parsed TOML ``data`` (``path`` names it in errors)."""
+    unknown = sorted(set(data) - set(_TABLES))
+    if unknown:
+        raise InvalidValueError(f"{path}: unknown table(s) {unknown}; known tables: "
+                                f"{sorted(_TABLES)} (docs/pipeline.md)")
+    if "run" not in data:
+        raise InvalidValueError(f"{path}: no [run] table (store, source, target are required)")
+    hints = typing.get_type_hints(PipelineConfig)
+    tables = {name: _section(hints[name], data[name], f"{path}: [{name}]")
+              for name in _TABLES if name in data}
+    return PipelineConfig(**tables, path=path, text=text)
+
+
+def load_config(path: str | Path) -> PipelineConfig:
+    """Read ``CONFIG.toml``; errors name the file and the key."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except FileNotFoundError:
+        raise MissingFileError(f"{p}: no such config file") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InvalidValueError(f"{p}: not TOML ({exc})") from None
+    return parse_config(data, path=str(p), text=text)
