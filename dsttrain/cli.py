@@ -24,6 +24,9 @@ a parser builder and a function there):
   also under ``torchrun``); exit status 130 when stopped by Ctrl-C (after a checkpoint)
 * ``dsttrain predict RUN STORE --domain D --into NAME [--checkpoint last|FILE] [--batch B]
   [--device cpu|cuda] [--size HxW]`` → layer ``pred/NAME`` (see :mod:`dsttrain.predict`)
+* ``dsttrain train-seg STORE --domains A,B --out RUN [--size HxW] [--steps N] [--batch B]
+  [--lr LR] [--device cpu|cuda] [--seed S]`` and ``dsttrain export-onnx RUN --out DIR``
+  (``model.onnx`` + ``card.json`` for ``dstdata segment``; see :mod:`dsttrain.segnet`)
 
 Without ``STORE``, the input format is an ``.npz`` with one 2-D array per image —
 predicted up-to-scale depth in ``P.npz``, GT depth in metres (``0`` = no measurement) in
@@ -408,6 +411,48 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     return 0
 
 
+def _build_train_seg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("store", help="store path or URL")
+    p.add_argument("--domains", required=True, help="comma-separated domains with a semantic "
+                   "array, e.g. A,B")
+    p.add_argument("--out", required=True, metavar="RUN", help="run folder to write")
+    p.add_argument("--size", default=None, metavar="HxW",
+                   help="training size, multiples of 32 (default: the canvas rounded down)")
+    p.add_argument("--steps", type=int, default=500, help="optimiser steps (default 500)")
+    p.add_argument("--batch", type=int, default=4, help="frames per step")
+    p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _cmd_train_seg(args: argparse.Namespace) -> int:
+    from dsttrain.config import parse_size  # local: torch is slow to import
+    from dsttrain.segnet import SegTrainConfig, train_seg
+
+    config = SegTrainConfig(
+        store=args.store, domains=tuple(_csv_list(args.domains, "--domains")), out=args.out,
+        size=None if args.size is None else parse_size(args.size), steps=args.steps,
+        batch=args.batch, lr=args.lr, device=args.device, seed=args.seed)
+    res = train_seg(config, progress=not args.no_progress)
+    print(f"trained {res.step} steps at {res.size[0]}x{res.size[1]}, loss {res.loss:.4f}; "
+          f"wrote {res.checkpoint}")
+    return 0
+
+
+def _build_export_onnx(p: argparse.ArgumentParser) -> None:
+    p.add_argument("run", help="run folder written by dsttrain train-seg")
+    p.add_argument("--out", required=True, metavar="DIR", help="writes model.onnx + card.json")
+
+
+def _cmd_export_onnx(args: argparse.Namespace) -> int:
+    from dsttrain.segnet import export_onnx
+
+    card = export_onnx(args.run, args.out)
+    print(f"wrote {card.parent / 'model.onnx'} and {card} (dstdata segment --model {card})")
+    return 0
+
+
 Builder = Callable[[argparse.ArgumentParser], None]
 Command = Callable[[argparse.Namespace], int]
 
@@ -422,6 +467,10 @@ COMMANDS: dict[str, tuple[str, Builder, Command]] = {
               _cmd_train),
     "predict": ("write a run's depth predictions into the store as layer pred/NAME",
                 _build_predict, _cmd_predict),
+    "train-seg": ("train a small semantic segmenter on domains with semantic labels",
+                  _build_train_seg, _cmd_train_seg),
+    "export-onnx": ("export a train-seg run as model.onnx + card.json for dstdata segment",
+                    _build_export_onnx, _cmd_export_onnx),
 }
 """name → (help, argument builder, handler)."""
 
