@@ -233,30 +233,34 @@ def motion_mask(
         return mask, FrameMotion(road_px, False)
     u_s, m_u = road_normalise(du, road)
     s_s, m_s = road_normalise(ds, road)
-    ids, inv = np.unique(inst.ravel(), return_inverse=True)
-    inv = inv.reshape(shape)
-    n = ids.size
-    pixels = np.bincount(inv.ravel(), minlength=n)
-    vehicle = np.bincount(inv.ravel(), weights=np.isin(sem, VEHICLE_TRAINIDS).ravel(), minlength=n)
-    evaluated = np.bincount(inv[both], minlength=n)
-    dev = np.zeros(shape, bool)
-    dev[both] = deviates(u_s[both], s_s[both], C=params.C, criterion=params.criterion)
-    deviating = np.bincount(inv[dev], minlength=n)
+    ids = inst.ravel().astype(np.intp)  # instance ids index the per-instance counts directly
+    if ids.size and int(ids.min()) < 0:
+        raise InvalidValueError(f"motion_mask: instance ids down to {int(ids.min())}, expected ≥ 0")
+    n = int(ids.max()) + 1 if ids.size else 1
+    lo, hi = VEHICLE_TRAINIDS[0], VEHICLE_TRAINIDS[-1]  # 13..18, contiguous
+    is_vehicle = ((sem >= lo) & (sem <= hi)).ravel()
+    pixels = np.bincount(ids, minlength=n)
+    vehicle = np.bincount(ids[is_vehicle], minlength=n)
+    flat_both = both.ravel()
+    evaluated = np.bincount(ids[flat_both], minlength=n)
+    dev = deviates(u_s.ravel()[flat_both], s_s.ravel()[flat_both], C=params.C,
+                   criterion=params.criterion)
+    deviating = np.bincount(ids[flat_both][dev], minlength=n)
     found: list[InstanceMotion] = []
     flagged = np.zeros(n, bool)
-    for k in range(n):
-        if ids[k] <= 0 or 2 * vehicle[k] <= pixels[k]:  # background, or not a vehicle
+    for k in np.flatnonzero(pixels[1:]) + 1:
+        if 2 * vehicle[k] <= pixels[k]:  # not a vehicle: most of its pixels are another class
             continue
         e, d = int(evaluated[k]), int(deviating[k])
         judged = e >= max(params.min_vehicle_px, 1)
         flag = judged and d * 100.0 >= params.R * e
         flagged[k] = flag
         found.append(
-            InstanceMotion(int(ids[k]), int(pixels[k]), e, d, 100.0 * d / e if e else 0.0,
-                           judged, flag)
+            InstanceMotion(int(k), int(pixels[k]), e, d, 100.0 * d / e if e else 0.0, judged,
+                           flag)
         )
     if flagged.any():
-        mask = flagged[inv].astype(np.uint8)
+        mask = flagged[inst].astype(np.uint8)
         if params.dilate > 0:
             r = params.dilate
             yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
@@ -381,6 +385,21 @@ def _check_input(domain: Domain, role: str, name: str) -> str:
     return "domain array"
 
 
+def _read_block(domain: Domain, name: str, rng: range) -> NDArray[Any]:
+    """Frames ``rng`` of ``name`` in one read (one shard); a frame that does not decode, or
+    reads as all fill (a missing shard file?), is read again through :meth:`Domain.read`,
+    which names it (:class:`CorruptStoreError`) or confirms it."""
+    from dstdata.store.damage import read_block
+
+    arr = domain.array(name)
+    block, bad = read_block(arr, rng.start, rng.stop)
+    fill = arr.fill_value
+    for j, i in enumerate(rng):
+        if i in bad or not np.any(block[j] != fill):
+            block[j] = domain.read(name, i)
+    return block
+
+
 def motion_masks(
     domain: Domain,
     *,
@@ -436,30 +455,31 @@ def motion_masks(
     cw, ch = domain.canvas_size
     results: dict[int, FrameMotion] = {}
 
-    def frame(i: int) -> NDArray[np.uint8]:
+    planes = [names["unsup"], names["sup"], names["semantic"], names["instance"]]
+    if has_valid:
+        planes.append("valid")
+
+    def frame(i: int, got: list[NDArray[Any]]) -> NDArray[np.uint8]:
         if has_valid:
-            valid = domain.read("valid", i).astype(bool)
+            valid = got[4].astype(bool)
         else:
             valid = np.zeros((ch, cw), bool)
             valid[: int(heights[i]), : int(widths[i])] = True
-        mask, res = motion_mask(
-            domain.read(names["unsup"], i),
-            domain.read(names["sup"], i),
-            domain.read(names["semantic"], i),
-            domain.read(names["instance"], i),
-            valid,
-            **params.to_attrs(),
-        )
+        mask, res = motion_mask(got[0], got[1], got[2], got[3], valid, **params.to_attrs())
         results[i] = res
         return mask
 
     def compute(rng: range) -> NDArray[np.uint8]:
-        return np.stack([frame(i) for i in rng]) if len(rng) else np.zeros((0, ch, cw), np.uint8)
+        blocks = [_read_block(domain, name, rng) for name in planes]
+        out = np.zeros((len(rng), ch, cw), np.uint8)
+        for j, i in enumerate(rng):
+            out[j] = frame(i, [b[j] for b in blocks])
+        return out
 
     def report() -> dict[str, Any]:
         for i in range(len(domain)):  # frames of shards committed by an interrupted run
             if i not in results:
-                frame(i)
+                frame(i, [domain.read(name, i) for name in planes])
         per = [results[i] for i in range(len(domain))]
         no_road = [frame_names[i] for i, r in enumerate(per) if not r.enough_road]
         judged = sum(1 for r in per for v in r.instances if v.judged)
