@@ -346,7 +346,12 @@ def _loader_items(ds: TripletDataset, ctx: str | None, workers: int,
     return out
 
 
-@pytest.mark.parametrize("ctx", ["fork", "forkserver", "spawn"])
+@pytest.mark.parametrize("ctx", [
+    "fork",
+    # these two start fresh interpreters that import torch: seconds each on a quiet machine
+    pytest.param("forkserver", marks=pytest.mark.slow),
+    pytest.param("spawn", marks=pytest.mark.slow),
+])
 def test_workers_and_start_methods_give_the_same_samples(tmp_path: Path, ctx: str) -> None:
     store = create_store(tmp_path / "s")
     dom = _domain(store, "d", _frames(8, per_seq=4))
