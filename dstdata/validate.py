@@ -150,7 +150,7 @@ def validate_store(
     out = store_ctx.findings
     for name in store.pending_domains():
         if domain is None or name == domain:
-            out.extend(_incomplete(store, name))
+            out.extend(_incomplete(store, name, committed=name in manifest["domains"]))
     for name, layer, done, total in incomplete_layers(store):
         if domain is None or name == domain:
             lctx = _Ctx(name, None)
@@ -173,9 +173,20 @@ def validate_store(
     return out
 
 
-def _incomplete(store: Store, name: str) -> list[Finding]:
+def _incomplete(store: Store, name: str, *, committed: bool = False) -> list[Finding]:
     ctx = _Ctx(name, None)
     loc = store.location
+    if committed:  # a writer killed between the manifest and the removal of its staging
+        ctx.add(
+            "staging",
+            None,
+            "staging",
+            f"staging/{name} left over",
+            "no staging folder for a committed domain",
+            severity="warning",
+            fix=f"the domain is complete; delete {loc.path('staging', name)}",
+        )
+        return ctx.findings
     done = len(loc.listdir("staging", name, "shards"))
     total: Any = "?"
     if loc.exists("staging", name, "plan.json"):
