@@ -90,20 +90,9 @@ N_SCALES = 4
 _LUMA = np.array([[0.2989, 0.587, 0.114]], dtype=np.float32)  # torchvision's rgb_to_grayscale
 
 
-def _grey(img: NDArray[np.float32]) -> NDArray[np.float32]:
-    """ITU-R 601 luma of ``(H, W, 3)`` → ``(H, W, 1)``."""
-    out: NDArray[np.float32] = np.asarray(cv2.transform(img, _LUMA), dtype=np.float32)
-    return out.reshape(*img.shape[:2], 1)
-
-
-def _blend_(img: NDArray[np.float32], other: float | NDArray[np.float32], ratio: float) -> None:
-    """In place: ``clamp(ratio·img + (1 − ratio)·other, 0, 1)`` (``other`` a scalar or an
-    ``(H, W, 1)`` plane)."""
-    if isinstance(other, float):
-        cv2.addWeighted(img, ratio, img, 0.0, (1.0 - ratio) * other, dst=img)
-    else:
-        img *= np.float32(ratio)
-        img += np.float32(1.0 - ratio) * other
+def _blend_(img: NDArray[np.float32], other: float, ratio: float) -> None:
+    """In place: ``clamp(ratio·img + (1 − ratio)·other, 0, 1)`` for a scalar ``other``."""
+    cv2.addWeighted(img, ratio, img, 0.0, (1.0 - ratio) * other, dst=img)
     np.clip(img, 0.0, 1.0, out=img)
 
 
@@ -113,10 +102,13 @@ def _jitter_one_(img: NDArray[np.float32], order: Sequence[int], factors: Sequen
         if op == 0:
             _blend_(img, 0.0, f)
         elif op == 1:  # mean of the greyscale = the luma of the channel means
-            mean = float(_LUMA[0] @ img.reshape(-1, 3).mean(axis=0, dtype=np.float64))
+            means = np.array(cv2.mean(img)[:3])  # per-channel means, double accumulation
+            mean = float(_LUMA[0].astype(np.float64) @ means)
             _blend_(img, mean, f)
-        elif op == 2:
-            _blend_(img, _grey(img), f)
+        elif op == 2:  # f·rgb + (1 − f)·luma(rgb)·[1, 1, 1]: one 3×3 colour matrix
+            m = f * np.eye(3) + (1.0 - f) * np.ones((3, 1)) @ _LUMA.astype(np.float64)
+            cv2.transform(img, m, dst=img)
+            np.clip(img, 0.0, 1.0, out=img)
         elif op == 3:
             hsv = np.asarray(cv2.cvtColor(img, cv2.COLOR_RGB2HSV), np.float32)  # H in degrees
             hsv[..., 0] = np.mod(hsv[..., 0] + np.float32(360.0 * f), np.float32(360.0))
