@@ -27,7 +27,7 @@ from dstdata.sources import open_source
 from dstdata.store import create_store
 from dstdata.synth import SynthConfig, synthesize
 
-__all__ = ["DEMO_CONFIG", "DemoResult", "run_demo"]
+__all__ = ["DEMO_CONFIG", "DemoResult", "demo_config", "run_demo", "write_demo_store"]
 
 #: source and target rigs ``(W, H)``: KITTI's aspect at a third of its width; DDAD's front
 #: camera's aspect at an eighth.
@@ -35,7 +35,7 @@ SOURCE_SIZE = (416, 128)
 TARGET_SIZE = (256, 160)
 FRAMES = 16  # per sequence
 SEQUENCES = 3  # the last one is the test split
-DEFAULT_STEPS = 60
+DEFAULT_STEPS = 40
 
 DEMO_CONFIG = """\
 # dsttrain demo: the recipe on the synthetic world at a small size (docs/pipeline.md)
@@ -105,15 +105,9 @@ def _ingest(store_url: str, raw: Path, name: str) -> None:
     ingest(src, open_store(store_url), name, refs=refs, shard_frames=8)
 
 
-def run_demo(out: str | Path, *, steps: int | None = None, overwrite: bool = False,
-             device: str = "cpu", frames: int = FRAMES, seed: int = 0) -> DemoResult:
-    """Build ``out`` (see the module docstring) and run the recipe; returns the table."""
-    from dsttrain.pipeline import load_config, run_pipeline
-
-    root = Path(out)
-    if overwrite and root.exists():
-        shutil.rmtree(root)
-    root.mkdir(parents=True, exist_ok=True)
+def write_demo_store(root: Path, *, frames: int = FRAMES, seed: int = 0) -> Path:
+    """Synthesize both layouts under ``root/raw`` (kept on a rerun, like a real dataset) and
+    ingest them into ``root/store`` as domains ``source`` and ``target``; returns the store."""
     raw = root / "raw"
     rigs = {
         "source": SynthConfig(frames=frames, sequences=SEQUENCES, seed=seed, size=SOURCE_SIZE),
@@ -125,11 +119,27 @@ def run_demo(out: str | Path, *, steps: int | None = None, overwrite: bool = Fal
         if not (raw / name).exists():
             synthesize("vkitti2", raw / name, cfg)
         _ingest(store.url, raw / name, name)
-    text = DEMO_CONFIG.format(store=(root / "store").as_posix(), device=device,
-                              tw=TARGET_SIZE[0], th=TARGET_SIZE[1],
-                              steps=steps or DEFAULT_STEPS)
+    return root / "store"
+
+
+def demo_config(store: str | Path, *, steps: int = DEFAULT_STEPS, device: str = "cpu") -> str:
+    """:data:`DEMO_CONFIG` (TOML text) for ``store``."""
+    return DEMO_CONFIG.format(store=Path(store).as_posix(), device=device, tw=TARGET_SIZE[0],
+                              th=TARGET_SIZE[1], steps=steps)
+
+
+def run_demo(out: str | Path, *, steps: int | None = None, overwrite: bool = False,
+             device: str = "cpu", frames: int = FRAMES, seed: int = 0) -> DemoResult:
+    """Build ``out`` (see the module docstring) and run the recipe; returns the table."""
+    from dsttrain.pipeline import load_config, run_pipeline
+
+    root = Path(out)
+    if overwrite and root.exists():
+        shutil.rmtree(root)
+    root.mkdir(parents=True, exist_ok=True)
+    store = write_demo_store(root, frames=frames, seed=seed)
     config_path = root / "demo.toml"
-    config_path.write_text(text)
+    config_path.write_text(demo_config(store, steps=steps or DEFAULT_STEPS, device=device))
     run = root / "run"
     run_pipeline(load_config(config_path), str(run))
     from dsttrain.pipeline.report import table1_rows

@@ -15,7 +15,7 @@ def build_run(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="RUN",
                    help="run folder: stages.json, one folder per stage, report.md")
     p.add_argument("--from", dest="start", default=None, metavar="STAGE", choices=STAGE_NAMES,
-                   help="redo this stage and run the later ones (earlier ones must be done)")
+                   help="redo this stage and every later one (earlier ones must be done)")
     p.add_argument("--until", default=None, metavar="STAGE", choices=STAGE_NAMES,
                    help="stop after this stage")
 

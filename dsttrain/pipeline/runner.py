@@ -17,8 +17,8 @@ hash and outputs — a chain, so a change anywhere upstream reaches every stage 
   layer writes from their committed shards);
 * no record, or another input hash → run with ``ctx.resume = False``: the stage replaces
   what it wrote before;
-* ``start`` (``--from``) redoes that stage and runs the later ones by the rules above (the
-  earlier ones must be done); ``until`` stops after that stage.
+* ``start`` (``--from``) redoes that stage and every later one (the earlier ones must be
+  done and are left alone); ``until`` stops after that stage.
 """
 
 from __future__ import annotations
@@ -186,7 +186,7 @@ def run_stages(
                            for d, r in deps.items()}}
         input_hash = _sha({"stage": stage.name, **inputs})
         rec = records.get(stage.name)
-        forced = stage.name == start
+        forced = start is not None and names.index(stage.name) >= names.index(start)
         same = rec is not None and rec.get("input_hash") == input_hash
         status = rec.get("status") if rec is not None else None
         if same and status == "done" and not forced:

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from dstdata.adjust import adjust_domain
-from dstdata.store import Store, create_store, open_store, spec_for_frames, write_frames
+from dstdata.store import Store, create_store, spec_for_frames, write_frames
 from dstdata.store.layers import write_layer
 from dstdata.testing import make_frame
 from dstdata.types import Frame, Intrinsics
