@@ -223,16 +223,20 @@ def motion_mask(
     sem = _plane("semantic", semantic, shape)
     inst = _plane("instance", instance, shape)
     ok = np.ones(shape, bool) if valid is None else _plane("valid", valid, shape).astype(bool)
-    du = du.astype(np.float64)
-    ds = ds.astype(np.float64)
-    both = ok & (du > 0) & (ds > 0)
-    road = both & (sem == ROAD_TRAINID)
-    road_px = int(road.sum())
+    du = du.astype(np.float32 if du.dtype.itemsize <= 4 else np.float64)  # float16 is slow
+    ds = ds.astype(np.float32 if ds.dtype.itemsize <= 4 else np.float64)
+    both = ok & (du > 0) & (ds > 0) & np.isfinite(du) & np.isfinite(ds)
+    flat_both = both.ravel()  # the pixels with both depths: everything below works on them
+    u_b = du.ravel()[flat_both].astype(np.float64)
+    s_b = ds.ravel()[flat_both].astype(np.float64)
+    road_b = sem.ravel()[flat_both] == ROAD_TRAINID
+    road_px = int(road_b.sum())
     mask = np.zeros(shape, np.uint8)
     if road_px < max(params.min_road_px, 1):
         return mask, FrameMotion(road_px, False)
-    u_s, m_u = road_normalise(du, road)
-    s_s, m_s = road_normalise(ds, road)
+    m_u = float(np.median(u_b[road_b]))  # = road_normalise's median, on these pixels only
+    m_s = float(np.median(s_b[road_b]))
+    dev = deviates(u_b / m_u, s_b / m_s, C=params.C, criterion=params.criterion)
     ids = inst.ravel().astype(np.intp)  # instance ids index the per-instance counts directly
     if ids.size and int(ids.min()) < 0:
         raise InvalidValueError(f"motion_mask: instance ids down to {int(ids.min())}, expected ≥ 0")
@@ -241,11 +245,9 @@ def motion_mask(
     is_vehicle = ((sem >= lo) & (sem <= hi)).ravel()
     pixels = np.bincount(ids, minlength=n)
     vehicle = np.bincount(ids[is_vehicle], minlength=n)
-    flat_both = both.ravel()
-    evaluated = np.bincount(ids[flat_both], minlength=n)
-    dev = deviates(u_s.ravel()[flat_both], s_s.ravel()[flat_both], C=params.C,
-                   criterion=params.criterion)
-    deviating = np.bincount(ids[flat_both][dev], minlength=n)
+    ids_b = ids[flat_both]
+    evaluated = np.bincount(ids_b, minlength=n)
+    deviating = np.bincount(ids_b[dev], minlength=n)
     found: list[InstanceMotion] = []
     flagged = np.zeros(n, bool)
     for k in np.flatnonzero(pixels[1:]) + 1:
