@@ -9,6 +9,8 @@ y = 80·x with 5 % noise and 10 % of points ×3 (gross outliers).
     python bench/bench_theil_sen.py            # n = 1e4, 1e5, 1e6, 1e7 and scipy at 1e4
     python bench/bench_theil_sen.py --quick    # n = 1e4, 1e5 and scipy at 1e4
 
+Exits 1 when the slope at n = 1e4 is not bit-identical to scipy's (what the docs claim).
+
 scipy.stats.theilslopes builds all n² pairs; its memory at the n where it passes 4 GB is
 estimated from its measured bytes per n² at 1e4 (running it would need that memory).
 """
@@ -107,14 +109,19 @@ def main(argv: list[str] | None = None) -> int:
     n_4gb = math.sqrt(4 * GB / per_n2)
     t_4gb = ref["seconds"] * (n_4gb / SCIPY_N) ** 2 * math.log(n_4gb) / math.log(SCIPY_N)
     mine = ours[SCIPY_N]
+    same = mine["slope"] == ref["slope"]
     print()
-    print(f"same slope at n = {SCIPY_N}: {mine['slope'] == ref['slope']} "
+    print(f"same slope at n = {SCIPY_N}: {same} "
           f"(relative difference {abs(mine['slope'] - ref['slope']) / abs(ref['slope']):.1e})")
     print(f"scipy / ours at n = {SCIPY_N}: time × {ref['seconds'] / mine['seconds']:.1f}, "
           f"extra memory × {ref['peak_over_start'] / max(mine['peak_over_start'], 1):.0f}")
     print(f"scipy: {per_n2:.1f} bytes per n² → passes 4 GB at n ≈ {n_4gb:,.0f} "
           f"(estimated time there ≈ {t_4gb:.0f} s); at n = 1e7 it would need "
           f"≈ {per_n2 * 1e14 / 1e12:,.0f} TB")
+    if not same:  # the claim this benchmark backs: the exact slope, bit for bit
+        print(f"FAIL: slope {mine['slope']!r} differs from scipy's {ref['slope']!r}",
+              file=sys.stderr)
+        return 1
     return 0
 
 
