@@ -37,9 +37,19 @@ order as torchvision's ``ColorJitter`` does (:func:`color_jitter` re-implements 
 definitions: blends with black / the frame's mean grey / its greyscale, hue rotation in HSV);
 with p = 0.5 a horizontal flip.  The draws for item ``i`` in epoch ``e`` come from
 ``numpy.random.default_rng([seed, e, index, crc32(domain)])`` (:meth:`augmentation`), so a
-resumed run sees identical samples whatever the worker count or order.  The epoch lives in a
+resumed run sees identical samples whatever the worker count or order (``index`` is the
+target's array index, so a frame's draw does not depend on the split filter).  Unlike
+Monodepth2, which feeds jittered ``color_aug`` to the networks but computes the losses on the
+un-jittered ``color``, ``image`` holds only the augmented frames (the jitter is one draw for
+the triplet, so photometric consistency between the frames holds).  The contrast mean is
+taken over the whole canvas, padding included.  The epoch lives in a
 shared-memory tensor, so :meth:`set_epoch` reaches persistent DataLoader workers too (call it
 before iterating the loader; :class:`~dsttrain.sampler.MixedBatchSampler.set_epoch` does).
+
+Reading: the planes of one sample (the frames' RGB as one slice when they are consecutive,
+``valid``, motion, depth) are fetched in one round trip of Zarr's event loop; any read error
+falls back to ``Domain.read``, which reports damage (``CorruptStoreError``), and an all-zero
+RGB plane (what a deleted shard reads as) is re-checked that way.
 
 Processes: the dataset pickles as ``(store url, domain name)`` plus its frame list; each
 worker opens the store on first use and re-opens after a fork (Zarr handles are never
