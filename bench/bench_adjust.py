@@ -21,10 +21,11 @@ import resource
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import cv2
 
-from dstdata.adjust import _read_frames, adjust_domain
+from dstdata.adjust import adjust_domain
 from dstdata.camera import resize_intrinsics
 from dstdata.fov import adjust_frame, frame_affine
 from dstdata.store import create_store, spec_for_frames, write_frames
@@ -72,6 +73,11 @@ def main() -> None:
         adjusted = [adjust_frame(f, CANVAS) for f in loaded]
         rows.append(("adjust_frame (RGB+depth+masks)", time.perf_counter() - t0, cpu_now() - c0))
 
+        try:
+            from dstdata.adjust import _read_frames
+        except ImportError:  # an engine from before reading by shard
+            def _read_frames(d: Any, ix: list[int]) -> list[Any]:
+                return [d.read_frame(i) for i in ix]
         t0, c0 = time.perf_counter(), cpu_now()
         for lo in range(0, n, 8):
             _read_frames(domain, list(range(lo, min(lo + 8, n))))

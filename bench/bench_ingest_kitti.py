@@ -184,8 +184,8 @@ def profile_ingest(source: KittiSource, url: Path, n: int) -> None:
         return wrapper
 
     steps = {"write_shard (writer thread, all)": "write_shard",
-             "  blocks (copy frames into shard blocks)": "_block",
-             "  arrays: encode + write + fsync, checksums beside": "_write_blocks"}
+             "  arrays: encode + write + fsync, checksums beside": "_write_arrays_of",
+             "    planes padded to the canvas (copies only if smaller)": "_plane"}
     saved = {attr: getattr(DomainWriter, attr) for attr in steps.values()}
     for name, attr in steps.items():
         setattr(DomainWriter, attr, timed(name, saved[attr]))

@@ -59,7 +59,7 @@ def read_rgb(path: Path, *, frame: str | None = None,
             f"{where(path, frame, 'image')}: JPEG is truncated (no end-of-image marker in its "
             "last 4 KiB); expected a whole file, copy it again from the dataset"
         )
-    rgb: NDArray[np.uint8] = np.ascontiguousarray(img[:, :, ::-1])
+    rgb: NDArray[np.uint8] = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)  # 20x a strided copy
     if size is not None and (rgb.shape[1], rgb.shape[0]) != tuple(size):
         raise CorruptFileError(
             f"{where(path, frame, 'image')}: image is {rgb.shape[1]}x{rgb.shape[0]}, expected "
