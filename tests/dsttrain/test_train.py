@@ -143,11 +143,13 @@ def _params(run: Path) -> dict[str, torch.Tensor]:
 
 def test_resume_continues_exactly(tmp_path: Path) -> None:
     """4 steps straight == 2 steps, stop, resume to 4: same weights and losses, bit for bit
-    (CPU, workers=0, deterministic).  Crosses an epoch end (3 steps per epoch) and an lr drop."""
+    (CPU, deterministic; straight with workers=0, the other with 2).  Crosses an epoch end (3 steps per epoch) and an lr drop."""
     store = tiny_store(tmp_path / "store")
     straight = tiny_config(store, tmp_path / "straight", steps=4)
     train(straight, progress=False)
-    split = tiny_config(store, tmp_path / "split", steps=2)
+    # the interrupted run loads with 2 worker processes: their prefetching must not move the
+    # resumed position (the sampler state counts consumed batches)
+    split = tiny_config(store, tmp_path / "split", steps=2, workers=2)
     train(split, progress=False)
     assert load_checkpoint(tmp_path / "split" / "checkpoints" / "last.pt")["step"] == 2
     resumed = train(replace(split, steps=4), resume=True, progress=False)
