@@ -6,10 +6,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from models import constant_model, conv_logits_model, labels_model, write_card
 
 from dstdata.errors import ModelCardError
-from dstdata.segment import decode_instances, load_card, open_session, preprocess
+from dstdata.segment import decode_instances, load_card, nms, open_session, preprocess
 from dstdata.segment.decode import paint_instances
 from dstdata.segment.run import _run_instances, _run_semantic
 
@@ -266,3 +268,30 @@ def test_paint_respects_allowed_pixels(tmp_path: Path) -> None:
     allowed[:, :2] = False
     ids, tids = paint_instances(c, det, geoms[0], allowed=allowed)
     assert (ids[:, :2] == 0).all() and (ids[:, 2:] == 1).all() and tids == [13]
+
+
+# -- NMS against its definition ---------------------------------------------------------------
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    iw = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    ih = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = iw * ih
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return inter / union if union > 0 else 0.0
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 20), st.integers(0, 20), st.integers(1, 12),
+                          st.integers(1, 12), st.integers(0, 9)), min_size=0, max_size=12),
+       st.sampled_from([0.3, 0.5, 0.7]))
+def test_nms_keeps_exactly_the_greedy_set(rows: list[tuple[int, int, int, int, int]],
+                                          thr: float) -> None:
+    boxes = np.array([(x, y, x + w, y + h) for x, y, w, h, _ in rows], float).reshape(-1, 4)
+    scores = np.array([s / 10 for *_, s in rows], float)
+    kept = list(nms(boxes, scores, thr))
+    # the definition, one box at a time in decreasing score (ties: lower index first)
+    order = sorted(range(len(rows)), key=lambda i: (-scores[i], i))
+    ref: list[int] = []
+    for i in order:
+        if all(_iou(boxes[i], boxes[k]) <= thr for k in ref):
+            ref.append(i)
+    assert kept == ref

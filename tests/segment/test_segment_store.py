@@ -239,3 +239,19 @@ def test_workers_give_the_same_layers(store: Store, card: Path, tmp_path: Path) 
             assert np.array_equal(par.read(name, i), ref.read(name, i))
     assert (par.layer_sidecar("seg/instance")["report"]
             == ref.layer_sidecar("seg/instance")["report"])
+
+
+def test_outside_valid_is_ignore_and_no_instance(tmp_path: Path, card: Path) -> None:
+    s = create_store(tmp_path / "v")
+    frames = []
+    for f in make_frames(4, size=(48, 24)):
+        valid = np.ones((24, 48), np.uint8)
+        valid[:, :10] = 0
+        frames.append(replace(f, extra={"valid": valid}))
+    write_frames(s, "v", frames, spec=spec_for_frames(frames, shard_frames=4))
+    d = seg_run.segment_domain(s.domain("v"), model=card, instances="components").domain
+    for i in range(len(d)):
+        sem, inst = d.read("seg/semantic", i), d.read("seg/instance", i)
+        assert (sem[:, :10] == 255).all() and (inst[:, :10] == 0).all()
+        assert np.array_equal(sem[:, 10:], _expected_semantic(d, i)[:, 10:])
+        assert ((inst[:, 10:] > 0) == (sem[:, 10:] == 13)).all()
