@@ -278,8 +278,10 @@ def test_interrupted_write_resumes_with_a_complete_report(
     monkeypatch.setattr(dstdata.motion, "motion_mask", real)
     res = motion_masks(open_store(world.store.url).domain("vk"), unsup="pred/unsup",
                        sup="pred/sup", params=params, out="masks/resumed")
-    ref = res.domain.layer_sidecar("masks/motion")["report"]
+    ref = motion_masks(res.domain, unsup="pred/unsup", sup="pred/sup", params=params,
+                       out="masks/uninterrupted").report
     assert res.report == ref  # frames of the resumed shard are in the report too
+    assert len(ref["flagged_ids"]) == N and ref["flagged_total"] > 0
     for i in range(N):
         assert np.array_equal(res.domain.read("masks/resumed", i), res.domain.read("motion", i))
 
