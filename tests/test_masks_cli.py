@@ -32,6 +32,7 @@ from dstdata.synth import SynthConfig, record
 from dstdata.synth.recording import Recording
 from dstdata.synth.world import World
 from dstdata.synth.writers import vkitti2 as writer
+from dstdata.validate import validate_store
 
 SIZE = (320, 96)
 N = 6
@@ -147,6 +148,8 @@ def test_flags_exactly_the_moving_vehicles(world: World_, capsys: pytest.Capture
         mask = d.read("masks/motion", i)
         assert mask.dtype == np.uint8 and np.array_equal(mask, pixels.astype(np.uint8))
         assert np.array_equal(mask, d.read("motion", i))  # = the reader's isMoving
+    assert [str(f) for f in validate_store(world.store.url, deep=True)
+            if f.severity == "error"] == []
     rep = d.layer_sidecar("masks/motion")["report"]
     assert rep["no_road_count"] == 0 and rep["frames"] == N
     assert rep["flagged_per_frame"] == [len(_truth(world, i)[0]) for i in range(N)]
