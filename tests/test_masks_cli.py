@@ -224,6 +224,11 @@ def test_layer_of_another_size_is_refused_before_writing(
                 "pred/sup", "--semantic", "image", "--out", "masks/motion2") == 1
     assert "'image' (--semantic) has shape (6, 96, 320, 3)" in capsys.readouterr().err
     _no_partial_layer(world.store)
+    assert _run("masks", world.store.url, "--domain", "vk", "--unsup", "pred/unsup", "--sup",
+                "pred/sup", "--instance", "pred/sup", "--out", "masks/motion2") == 1
+    assert "'pred/sup' (--instance) holds float16, expected integer labels" in (
+        capsys.readouterr().err)
+    _no_partial_layer(world.store)
 
 
 def test_frames_without_road_are_reported(world: World_, capsys: pytest.CaptureFixture[str]
