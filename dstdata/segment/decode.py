@@ -1,8 +1,8 @@
 """Network outputs → frame-size trainIds and instance ids, one function per output family.
 
 * ``semantic-logits`` ``(N, C, h, w)`` → argmax over C; ``semantic-labels`` ``(N, h, w)``
-  class indices.  Class index → trainId through the card's ``map`` (unmapped → 255), then to
-  the frame size **nearest**.
+  (or ``(N, 1, h, w)``) class indices.  Class index → trainId through the card's ``map``
+  (unmapped → 255), then to the frame size **nearest**.
 * ``maskrcnn`` (torchvision's Mask R-CNN export, one image per run): ``boxes`` ``(K, 4)``
   x1, y1, x2, y2 in input pixels, ``labels`` ``(K,)``, ``scores`` ``(K,)``, ``masks``
   ``(K, 1, H, W)`` probabilities at the input size (already pasted into the image).
@@ -77,6 +77,8 @@ def decode_semantic(card: Card, outputs: list[NDArray[Any]], geoms: list[Geometr
                              f"({len(geoms)}, {card.n_classes}, h, w)")
         cls = np.argmax(out, axis=1)
     else:
+        if out.ndim == 4 and out.shape[1] == 1:  # (N, 1, h, w), as mmdeploy exports
+            out = out[:, 0]
         if out.ndim != 3 or out.shape[0] != len(geoms):
             raise card.error("/output/names/0", f"labels of shape {out.shape}, expected "
                              f"({len(geoms)}, h, w)")

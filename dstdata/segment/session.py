@@ -30,7 +30,7 @@ _INT = ("tensor(int64)", "tensor(int32)", "tensor(uint8)", "tensor(int8)", "tens
 #: family → per output role: (rank, allowed ONNX types)
 _EXPECT: dict[str, tuple[tuple[int, tuple[str, ...]], ...]] = {
     "semantic-logits": ((4, _FLOAT),),
-    "semantic-labels": ((3, _INT),),
+    "semantic-labels": ((3, _INT),),  # or (N, 1, h, w), as mmdeploy exports
     "maskrcnn": ((2, _FLOAT), (1, _INT), (1, _FLOAT), (4, _FLOAT)),
     "yolo-seg": ((3, _FLOAT), (4, _FLOAT)),
 }
@@ -127,7 +127,8 @@ def check_model(card: Card, sess: Any) -> int | None:
             raise card.error(field, f"{name!r} ({card.family} {role}) but the model's outputs "
                              f"are {sorted(outputs)}")
         o = outputs[name]
-        if len(o.shape) != want_rank:
+        labels4 = card.family == "semantic-labels" and len(o.shape) == 4 and o.shape[1] in (1, None)
+        if len(o.shape) != want_rank and not labels4:  # labels may also be (N, 1, h, w)
             raise card.error(field, f"{name!r} is the {card.family} {role} output, rank "
                              f"{want_rank}, but the model gives shape {o.shape}")
         if o.type not in types:

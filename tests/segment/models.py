@@ -54,15 +54,17 @@ def conv_logits_model(path: Path, weights: np.ndarray, *, bias: np.ndarray | Non
     return write_model(graph, path)
 
 
-def labels_model(path: Path, weights: np.ndarray) -> Path:
-    """``labels = ArgMax_C(Conv1x1(x; weights))`` as int64 ``(N, H, W)``."""
+def labels_model(path: Path, weights: np.ndarray, *, keepdims: bool = False) -> Path:
+    """``labels = ArgMax_C(Conv1x1(x; weights))`` as int64 ``(N, H, W)`` (``(N, 1, H, W)``
+    with ``keepdims``)."""
     c = weights.shape[0]
     init = [numpy_helper.from_array(weights.reshape(c, 3, 1, 1).astype(np.float32), "Wt")]
     nodes = [helper.make_node("Conv", ["image", "Wt"], ["z"], kernel_shape=[1, 1]),
-             helper.make_node("ArgMax", ["z"], ["labels"], axis=1, keepdims=0)]
+             helper.make_node("ArgMax", ["z"], ["labels"], axis=1, keepdims=int(keepdims))]
+    shape: list[Any] = ["N", 1, "H", "W"] if keepdims else ["N", "H", "W"]
     graph = helper.make_graph(
         nodes, "labels", [_value("image", TensorProto.FLOAT, ["N", 3, "H", "W"])],
-        [_value("labels", TensorProto.INT64, ["N", "H", "W"])], init)
+        [_value("labels", TensorProto.INT64, shape)], init)
     return write_model(graph, path)
 
 

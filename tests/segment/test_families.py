@@ -97,6 +97,12 @@ def test_semantic_labels_family(tmp_path: Path) -> None:
                              names=["labels"], classes=CLASSES, map=MAP))
     out = _run_semantic(open_session(c), [_image([(200, 50, 10), (10, 50, 200)])], 4)[0]
     assert out.tolist() == [[0, 10]] * 2
+    # labels as (N, 1, h, w), as mmdeploy exports them
+    model4 = labels_model(tmp_path / "m4.onnx", np.eye(3), keepdims=True)
+    c4 = load_card(write_card(tmp_path / "card4.json", model4, family="semantic-labels",
+                              names=["labels"], classes=CLASSES, map=MAP))
+    out4 = _run_semantic(open_session(c4), [_image([(200, 50, 10), (10, 50, 200)])], 4)[0]
+    assert out4.tolist() == [[0, 10]] * 2
     # a card with fewer classes than the model's labels reach: a clear error
     c2 = load_card(write_card(tmp_path / "card2.json", model, family="semantic-labels",
                               names=["labels"], classes=["road", "car"], map={"road": 0}))
