@@ -33,8 +33,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: module → (file to mutate, the test files that exercise it, fastest first)
 MODULES: dict[str, tuple[str, list[str]]] = {
-    "camera": ("dstdata/camera.py", ["tests/test_camera.py"]),
-    "lidar": ("dstdata/lidar.py", ["tests/test_lidar.py"]),
+    "camera": ("dstdata/camera.py", ["tests/test_camera.py", "tests/test_geometry_edges.py"]),
+    "lidar": ("dstdata/lidar.py", ["tests/test_lidar.py", "tests/test_geometry_edges.py"]),
     "fov": ("dstdata/fov.py", ["tests/test_fov.py", "tests/test_fov_bugs.py"]),
     "metrics": ("dsttrain/metrics.py", ["tests/dsttrain/test_metrics.py"]),
     "scale": (
