@@ -104,7 +104,7 @@ def test_rasterize_depth_edges() -> None:
         d = rasterize_depth(empty, k)
         assert d.dtype == np.float32 and d.shape == (4, 4) and not d.any()
     # a point exactly at min_depth is dropped (z > min_depth), one just beyond is kept
-    pts = np.array([[0.0, 0.0, 0.5], [0.05, 0.0, 0.5 + 1e-9]])  # pixels (2, 2) and (3, 2)
+    pts = np.array([[0.0, 0.0, 0.5], [0.075, 0.0, 0.5 + 1e-9]])  # columns 2 and 3 of row 2
     d = rasterize_depth(pts, k, min_depth_m=0.5)
     assert d.dtype == np.float32
     assert np.flatnonzero(d).tolist() == [2 * 4 + 3]
