@@ -18,7 +18,6 @@ back to ``setitem``.
 
 from __future__ import annotations
 
-import asyncio
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -31,6 +30,7 @@ from zarr.abc.codec import BytesBytesCodec
 from zarr.codecs import BytesCodec, ShardingCodec
 from zarr.core.array_spec import ArrayConfig
 from zarr.core.buffer import default_buffer_prototype
+from zarr.core.sync import sync
 
 __all__ = ["encode_shard", "pool", "supported"]
 
@@ -101,7 +101,8 @@ def encode_shard(
 
     def finish() -> Any:
         chunks = {(j, *([0] * (len(shard_shape) - 1))): f.result() for j, f in enumerate(futures)}
-        return asyncio.run(
+        # on zarr's own event-loop thread, so this works under a running loop (Jupyter) too
+        return sync(
             sharding._encode_shard_dict(chunks, chunks_per_shard=chunks_per_shard,
                                         buffer_prototype=proto)
         )

@@ -69,3 +69,17 @@ def test_fast_path_and_setitem_path_store_the_same(tmp_path: Path,
         "checksum").to_pylist()
     for name in fast.array_names:
         np.testing.assert_array_equal(fast.array(name)[:], slow.array(name)[:])
+
+
+def test_writing_under_a_running_event_loop(tmp_path: Path) -> None:
+    """As in a notebook: the caller's thread runs an asyncio loop while it writes."""
+    import asyncio
+
+    frames = make_frames(5, size=(32, 20))
+
+    async def main() -> int:
+        d = write_frames(create_store(tmp_path / "s"), "d", frames,
+                         spec=spec_for_frames(frames, shard_frames=2))
+        return len(d)
+
+    assert asyncio.run(main()) == 5
