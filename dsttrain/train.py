@@ -43,6 +43,7 @@ import math
 import os
 import signal
 import time
+import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -251,6 +252,14 @@ def _stop_on_signals() -> Iterator[_StopFlag]:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+
+
+def _scheduler_step(scheduler: torch.optim.lr_scheduler.LRScheduler) -> None:
+    """``scheduler.step()``; a run resumed exactly at an epoch end steps it before this
+    process's first ``optimizer.step()``, which torch would warn about needlessly."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r"Detected call of `lr_scheduler\.step\(\)`")
+        scheduler.step()
 
 
 def _ignore_sigint(_worker_id: int) -> None:
@@ -525,54 +534,56 @@ def _train(config: TrainConfig, *, resume: bool, progress: bool, info: DistInfo,
     interrupted = False
     rate = math.nan
     model.train()
-    with _stop_on_signals() as stop:
-        t_prev = time.perf_counter()
-        while step < total and not interrupted:
-            sampler.set_epoch(epoch)
-            for batch in loader:
-                out = net(_to_device(batch, device))
-                optimizer.zero_grad(set_to_none=True)
-                out["loss"].backward()
-                optimizer.step()
-                step += 1
-                consumed += 1
-                logged = torch.stack([out[t].detach().float() for t in terms]
-                                     + [torch.tensor(float(stop.requested), device=device)])
-                logged = _reduce_mean(logged.to(device), info).cpu()
-                now = time.perf_counter()
-                rate = config.batch * info.world_size / max(now - t_prev, 1e-9)
-                t_prev = now
-                values = dict(zip(terms, logged[:-1].tolist(), strict=True))
-                last = {"step": step, "epoch": epoch, **values,
-                        "lr": optimizer.param_groups[0]["lr"], "samples_per_s": rate}
-                if runlog is not None:
-                    runlog.write(last)
-                if bar is not None:
-                    bar.update(1)
-                    bar.set_postfix(loss=f"{values['loss']:.4f}", samples_s=f"{rate:.2f}",
-                                    epoch=epoch)
-                interrupted = bool(logged[-1] > 0)  # any rank asked to stop
-                if interrupted or step >= total:
-                    break
-                if config.checkpoint_every and step % config.checkpoint_every == 0:
-                    last_ckpt = checkpoint() or last_ckpt
-                    saved_at = step
-            else:  # the epoch ran out
-                epoch += 1
-                consumed = 0
-                scheduler.step()
+    try:
+        with _stop_on_signals() as stop:
+            t_prev = time.perf_counter()
+            while step < total and not interrupted:
                 sampler.set_epoch(epoch)
-                if config.steps is None and step < total:
-                    last_ckpt = checkpoint() or last_ckpt
-                    saved_at = step
-        if saved_at != step or last_ckpt is None:
-            last_ckpt = checkpoint() or last_ckpt
-    if bar is not None:
-        bar.close()
-    if runlog is not None:
-        runlog.close()
-        if (run / LOG_NAME).stat().st_size and last:
-            plot_losses(run)
+                for batch in loader:
+                    out = net(_to_device(batch, device))
+                    optimizer.zero_grad(set_to_none=True)
+                    out["loss"].backward()
+                    optimizer.step()
+                    step += 1
+                    consumed += 1
+                    logged = torch.stack([out[t].detach().float() for t in terms]
+                                         + [torch.tensor(float(stop.requested), device=device)])
+                    logged = _reduce_mean(logged.to(device), info).cpu()
+                    now = time.perf_counter()
+                    rate = config.batch * info.world_size / max(now - t_prev, 1e-9)
+                    t_prev = now
+                    values = dict(zip(terms, logged[:-1].tolist(), strict=True))
+                    last = {"step": step, "epoch": epoch, **values,
+                            "lr": optimizer.param_groups[0]["lr"], "samples_per_s": rate}
+                    if runlog is not None:
+                        runlog.write(last)
+                    if bar is not None:
+                        bar.update(1)
+                        bar.set_postfix(loss=f"{values['loss']:.4f}", samples_s=f"{rate:.2f}",
+                                        epoch=epoch)
+                    interrupted = bool(logged[-1] > 0)  # any rank asked to stop
+                    if interrupted or step >= total:
+                        break
+                    if config.checkpoint_every and step % config.checkpoint_every == 0:
+                        last_ckpt = checkpoint() or last_ckpt
+                        saved_at = step
+                else:  # the epoch ran out
+                    epoch += 1
+                    consumed = 0
+                    _scheduler_step(scheduler)
+                    sampler.set_epoch(epoch)
+                    if config.steps is None and step < total:
+                        last_ckpt = checkpoint() or last_ckpt
+                        saved_at = step
+            if saved_at != step or last_ckpt is None:
+                last_ckpt = checkpoint() or last_ckpt
+    finally:
+        if bar is not None:
+            bar.close()
+        if runlog is not None:
+            runlog.close()
+    if runlog is not None and last:
+        plot_losses(run)
     if info.main:
         what = "interrupted" if interrupted else "finished"
         log.info("%s at step %d of %d; checkpoint %s", what, step, total, last_ckpt)

@@ -143,7 +143,8 @@ def _params(run: Path) -> dict[str, torch.Tensor]:
 
 def test_resume_continues_exactly(tmp_path: Path) -> None:
     """4 steps straight == 2 steps, stop, resume to 4: same weights and losses, bit for bit
-    (CPU, deterministic; straight with workers=0, the other with 2).  Crosses an epoch end (3 steps per epoch) and an lr drop."""
+    (CPU, deterministic; straight with workers=0, the other with 2).  Crosses an epoch end
+    (3 steps per epoch) and an lr drop."""
     store = tiny_store(tmp_path / "store")
     straight = tiny_config(store, tmp_path / "straight", steps=4)
     train(straight, progress=False)
@@ -190,11 +191,14 @@ def _train_args(store: Store, out: Path, *extra: str) -> list[str]:
 
 def test_cli_trains_and_resumes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     store = tiny_store(tmp_path / "store")
-    assert main(_train_args(store, tmp_path / "run", "--steps", "1")) == 0
-    assert "finished at step 1" in capsys.readouterr().out
-    assert main(_train_args(store, tmp_path / "run", "--steps", "2", "--resume")) == 0
-    assert load_checkpoint(tmp_path / "run" / "checkpoints" / "last.pt")["step"] == 2
-    assert len(read_log(tmp_path / "run")) == 2
+    # 3 steps = one epoch: the resumed run starts exactly at an epoch end
+    assert main(_train_args(store, tmp_path / "run", "--steps", "3")) == 0
+    assert "finished at step 3 (epoch 0)" in capsys.readouterr().out
+    assert main(_train_args(store, tmp_path / "run", "--steps", "4", "--resume")) == 0
+    assert "finished at step 4 (epoch 1)" in capsys.readouterr().out
+    ckpt = load_checkpoint(tmp_path / "run" / "checkpoints" / "last.pt")
+    assert ckpt["step"] == 4 and ckpt["epoch"] == 1 and ckpt["sampler"]["batches"] == 1
+    assert [r["epoch"] for r in read_log(tmp_path / "run")] == [0, 0, 0, 1]
 
 
 @pytest.mark.parametrize(("extra", "message"), [
