@@ -35,6 +35,16 @@ def _progress(total: int, desc: str, unit: str = "frame") -> Callable[[int], Non
     return step
 
 
+def _add_scheduler(p: argparse.ArgumentParser) -> None:
+    """``--scheduler``: one Dask task per shard (``dstdata.scheduler``); the command plans,
+    holds the write lease and commits."""
+    p.add_argument(
+        "--scheduler",
+        help="run one Dask task per shard: local[:N] (N worker processes here) or "
+        "tcp://HOST:PORT (a running scheduler; needs the 'dask' extra)",
+    )
+
+
 # -- info ---------------------------------------------------------------------------------
 def _add_info(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("info", help="one table of the store's domains")
@@ -71,6 +81,12 @@ def _add_validate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("store", help="store path or fsspec URL")
     p.add_argument("--domain", help="check only this domain")
     p.add_argument("--deep", action="store_true", help="also recompute content checksums")
+    p.add_argument(
+        "--geometry",
+        action="store_true",
+        help="also fit the road plane from depth and K: camera height and pitch against "
+        "camera_height_m and the direction of travel (docs/store-format.md)",
+    )
     p.add_argument("--json", action="store_true", help="print findings as JSON")
     p.set_defaults(handler=_cmd_validate)
 
@@ -78,14 +94,16 @@ def _add_validate(sub: argparse._SubParsersAction) -> None:
 def _cmd_validate(args: argparse.Namespace) -> int:
     from dstdata.validate import validate_store
 
-    findings = validate_store(args.store, domain=args.domain, deep=args.deep)
+    findings = validate_store(
+        args.store, domain=args.domain, deep=args.deep, geometry=args.geometry
+    )
     errors = [f for f in findings if f.severity == "error"]
     if args.json:
         print(json.dumps({"ok": not errors, "findings": [f.to_json() for f in findings]}, indent=2))
     else:
         for f in findings:
             print(f)
-        warn = len(findings) - len(errors)
+        warn = sum(f.severity == "warning" for f in findings)
         print(f"{'OK' if not errors else 'FAILED'}: {len(errors)} error(s), {warn} warning(s)")
     return 1 if errors else 0
 
@@ -159,6 +177,7 @@ def _add_ingest(sub: argparse._SubParsersAction) -> None:
         help="which ground truth when the dataset has several (kitti: velodyne | annotated)",
     )
     p.add_argument("--workers", type=int, default=1, help="decoding processes (default 1)")
+    _add_scheduler(p)
     p.add_argument("--limit", type=int, help="ingest only the first N planned frames")
     p.add_argument(
         "--on-error",
@@ -199,6 +218,7 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
         shard_frames=args.shard_frames,
         progress=_progress(planned, f"ingest {args.dataset}"),
         refs=refs,
+        scheduler=args.scheduler,
     )
     if res.unchanged:
         print(
@@ -235,6 +255,7 @@ def _add_adjust(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--method", choices=METHODS, default="fov")
     p.add_argument("--split", help="adjust only frames of this split")
     p.add_argument("--workers", type=int, default=1, help="processes, one shard each at a time")
+    _add_scheduler(p)
     for name in ("fx", "fy", "cx", "cy"):
         p.add_argument(f"--{name}", type=float, help=f"explicit canvas {name} (px, at --size)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing domain")
@@ -269,6 +290,7 @@ def _cmd_adjust(args: argparse.Namespace) -> int:
         workers=args.workers,
         overwrite=args.overwrite,
         progress=_progress(n, f"adjust {args.source}"),
+        scheduler=args.scheduler,
     )
     k = res.canvas
     state = "already up to date" if res.unchanged else f"{res.written} shards written"

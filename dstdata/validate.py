@@ -27,6 +27,7 @@ from dstdata.store.layout import ARRAYS
 from dstdata.store.rows import frame_checksum
 from dstdata.store.schema import frames_schema, parse_format_version, validate_manifest
 from dstdata.store.store import MANIFEST, Domain, Store
+from dstdata.validate_geometry import check_geometry
 from dstdata.validate_layers import check_layers
 
 __all__ = ["Finding", "validate_store"]
@@ -40,7 +41,8 @@ K_CONST_RTOL = 1e-6
 
 @dataclass(frozen=True)
 class Finding:
-    """One problem: ``severity`` error|warning, ``check`` (short id), where, what, expected."""
+    """One problem: ``severity`` error|warning (or info: a summary, not a problem), ``check``
+    (short id), where, what, expected."""
 
     severity: str
     check: str
@@ -121,8 +123,11 @@ def validate_store(
     domain: str | None = None,
     deep: bool = False,
     progress: Callable[[int], None] | None = None,
+    geometry: bool = False,
 ) -> list[Finding]:
-    """Check the store at ``url`` (one ``domain`` or all); ``deep`` recomputes checksums."""
+    """Check the store at ``url`` (one ``domain`` or all); ``deep`` recomputes checksums;
+    ``geometry`` adds the road-plane checks of :mod:`dstdata.validate_geometry` (findings of
+    severity ``info`` summarise each domain's median and spread)."""
     loc = StoreLocation.parse(url)
     store_ctx = _Ctx("", None)
     if not loc.exists(MANIFEST):
@@ -169,7 +174,9 @@ def validate_store(
             if name not in store.pending_domains():
                 store_ctx.add("domain", None, "domain", name, f"one of {list(store.domains)}")
             continue
-        out.extend(_validate_domain(store.domain(name), deep=deep, progress=progress))
+        out.extend(
+            _validate_domain(store.domain(name), deep=deep, progress=progress, geometry=geometry)
+        )
     return out
 
 
@@ -204,7 +211,7 @@ def _incomplete(store: Store, name: str, *, committed: bool = False) -> list[Fin
 
 
 def _validate_domain(
-    d: Domain, *, deep: bool, progress: Callable[[int], None] | None
+    d: Domain, *, deep: bool, progress: Callable[[int], None] | None, geometry: bool = False
 ) -> list[Finding]:
     try:
         data = d.store.location.read_bytes(d.entry["table"])
@@ -250,6 +257,8 @@ def _validate_domain(
     _check_neighbours(ctx, cols)
     _check_planes(ctx, d, cols, deep=deep, progress=progress)
     check_layers(ctx, d, deep=deep)
+    if geometry:
+        check_geometry(ctx, d, cols)
     return ctx.findings
 
 
