@@ -197,8 +197,12 @@ def adjust_domain(
     workers: int = 1,
     overwrite: bool = False,
     progress: Callable[[int], None] | None = None,
+    scheduler: Any = None,
 ) -> AdjustResult:
-    """Write domain ``out``: every (``split``) frame of ``source`` adjusted onto ``canvas``."""
+    """Write domain ``out``: every (``split``) frame of ``source`` adjusted onto ``canvas``.
+
+    ``scheduler`` (``local:N``, ``tcp://HOST:PORT`` or a ``distributed.Client``): one Dask
+    task per shard (:mod:`dstdata.scheduler`) instead of local worker processes."""
     if method not in METHODS:
         raise UsageError(f"method {method!r} unknown; expected one of {METHODS}")
     src = store.domain(source)
@@ -208,7 +212,16 @@ def adjust_domain(
         return AdjustResult(out, len(indices), canvas, 0, unchanged=True)
     writer = store.domain_writer(out, spec, overwrite=overwrite)
     shards = [(k, [indices[i] for i in spec.shard_range(k)]) for k in writer.pending_shards()]
-    if workers > 1 and len(shards) > 1:
+    if scheduler is not None:
+        if workers > 1:
+            raise UsageError("give workers (--workers) or a scheduler (--scheduler), not both")
+        from dstdata.scheduler import map_tasks
+
+        tasks = [(store.url, source, out, spec, [shard], canvas, method) for shard in shards]
+        for _ in map_tasks(scheduler, _write_shards, tasks, progress=progress,
+                           count=lambda n: n, name=f"adjust-{out}"):
+            pass
+    elif workers > 1 and len(shards) > 1:
         # runs of up to 4 shards a task: long enough to overlap reading and writing inside
         # each worker, short enough to keep the workers evenly busy
         size = max(1, min(4, -(-len(shards) // workers)))

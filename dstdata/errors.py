@@ -22,6 +22,7 @@
     │   ├── CorruptStoreError                  a chunk, shard, table or manifest damaged on disk
     │   └── LeaseHeldError                     another writer holds the domain's lease
     ├── ValidationError                        validate found problems (carries the findings)
+    ├── SchedulerError                         --scheduler: Dask missing or scheduler unreachable
     └── UsageError                             a command asked for something impossible
 
 Every message says the value, what was expected and, where there is one, the fix; errors
@@ -45,6 +46,7 @@ __all__ = [
     "ModelCardError",
     "PathEscapeError",
     "PoseError",
+    "SchedulerError",
     "SchemaVersionError",
     "ShapeError",
     "SourceError",
@@ -184,6 +186,10 @@ class ValidationError(DstDataError):
     def __init__(self, message: str, findings: list[object] | None = None) -> None:
         super().__init__(message)
         self.findings = findings or []
+
+
+class SchedulerError(DstDataError):
+    """``--scheduler``: Dask distributed is not installed, or the scheduler cannot be reached."""
 
 
 class UsageError(DstDataError):

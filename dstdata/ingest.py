@@ -87,16 +87,22 @@ def ingest(
     progress: Callable[[int], None] | None = None,
     refs: Sequence[FrameRef] | None = None,
     codecs: Mapping[str, str] | None = None,
+    scheduler: Any = None,
 ) -> IngestResult:
     """Ingest every planned frame of ``source`` into domain ``domain`` of ``store``.
 
     ``refs`` is ``source.plan()`` when the caller already has it (planning reads the
     dataset's indexes, so it is done once).  ``codecs`` maps array names to codec names
-    (:mod:`dstdata.store.codecs`) replacing the defaults."""
+    (:mod:`dstdata.store.codecs`) replacing the defaults.  ``scheduler`` (``local:N``,
+    ``tcp://HOST:PORT`` or a ``distributed.Client``) writes one shard per Dask task instead
+    of decoding here (:mod:`dstdata.ingest_dask`; same content)."""
     if on_error not in ON_ERROR:
         raise UsageError(f"on_error={on_error!r}, expected one of {ON_ERROR}")
     if workers < 1:
         raise UsageError(f"workers={workers}, expected ≥ 1")
+    if scheduler is not None and workers > 1:
+        raise UsageError("give workers (--workers) or a scheduler (--scheduler), not both: "
+                         "with a scheduler the cluster's workers decode")
     refs = list(source.plan() if refs is None else refs)
     if limit is not None:
         refs = refs[:limit]
@@ -109,6 +115,14 @@ def ingest(
         log.info("domain %s already holds this ingest; nothing to do", domain)
         return IngestResult(domain, len(existing), _skipped(existing.report()), unchanged=True)
     writer = store.domain_writer(domain, spec, overwrite=overwrite)
+    if scheduler is not None:  # one Dask task per shard; this process plans and commits
+        from dstdata.ingest_dask import ingest_shards
+
+        n, skips, done, again = ingest_shards(
+            source, writer, refs, scheduler=scheduler, on_error=on_error, progress=progress)
+        writer.commit(report={"skipped": skips, "planned": len(refs)} if skips else None,
+                      n_frames=n)
+        return IngestResult(domain, n, skips, written=done, resumed=again)
     shard, cursor = writer.resume_cursor()
     start = 0 if cursor is None else int(cursor["next_ref"])
     skipped: list[dict[str, str]] = [] if cursor is None else list(cursor["skipped"])

@@ -1,0 +1,148 @@
+"""Ingest and adjust on a Dask cluster (2 worker processes): the content equals the
+single-process run byte for byte; a worker killed mid-task and a driver killed mid-run
+change nothing once the command is rerun."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+distributed = pytest.importorskip("distributed")
+
+from dstdata.adjust import adjust_domain, canvas_from_domain  # noqa: E402
+from dstdata.errors import CorruptFileError, SchedulerError, UsageError  # noqa: E402
+from dstdata.ingest import ingest  # noqa: E402
+from dstdata.scheduler import map_tasks, parse_scheduler  # noqa: E402
+from dstdata.sources.base import FrameRef  # noqa: E402
+from dstdata.store import create_store, open_store  # noqa: E402
+from dstdata.testing import FakeSource  # noqa: E402
+from dstdata.types import Frame  # noqa: E402
+from dstdata.validate import validate_store  # noqa: E402
+
+CHILD = Path(__file__).with_name("dask_child.py")
+
+
+@pytest.fixture(scope="module")
+def cluster() -> Iterator[Any]:
+    import cloudpickle
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # KillOnceSource below
+    with distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1,
+                                  dashboard_address=None) as c:
+        yield c
+
+
+def files(root: Path) -> dict[str, bytes]:
+    """Every file under ``root`` (relative path → bytes), the lock file aside."""
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file() and p.name != ".dst.lock"}
+
+
+def assert_same_store(a: Path, b: Path) -> None:
+    fa, fb = files(a), files(b)
+    assert sorted(fa) == sorted(fb)
+    assert [k for k in fa if fa[k] != fb[k]] == []
+
+
+def test_ingest_and_adjust_equal_the_single_process_run(tmp_path: Path, cluster: Any) -> None:
+    """Skipped frames (2 and 7) shift every later frame: the second round rewrites those
+    shards densely; the stores are equal file for file, arrays, tables and reports."""
+    src = FakeSource(14, sequences=2, fail=frozenset({2, 7}))
+    ref, out = tmp_path / "ref", tmp_path / "dask"
+    a = ingest(src, create_store(ref), "fake", shard_frames=3, on_error="skip")
+    b = ingest(src, create_store(out), "fake", shard_frames=3, on_error="skip",
+               scheduler=cluster.scheduler_address)
+    assert (a.frames, a.skipped) == (b.frames, b.skipped) == (12, a.skipped)
+    assert len(a.skipped) == 2
+    for store in (create_store(ref), create_store(out)):
+        d = store.domain("fake")
+        canvas = canvas_from_domain(d, 40, 20)
+        adjust_domain(store, "fake", "adj", canvas, scheduler=None if store.url == str(ref)
+                      else cluster.scheduler_address)
+    assert_same_store(ref, out)
+    assert validate_store(str(out), deep=True) == []
+
+
+def test_raise_stops_with_the_frame_error_and_keeps_shards(tmp_path: Path, cluster: Any) -> None:
+    store = create_store(tmp_path / "s")
+    with pytest.raises(CorruptFileError, match=r"frame seq1/0000000010, field image"):
+        ingest(FakeSource(12, fail=frozenset({10})), store, "fake", shard_frames=4,
+               scheduler=cluster.scheduler_address)
+    res = ingest(FakeSource(12), store, "fake", shard_frames=4,  # the file was repaired
+                 scheduler=cluster.scheduler_address)
+    assert (res.frames, res.resumed, res.written) == (12, 2, 1)
+
+
+class KillOnceSource(FakeSource):
+    """Frame ``kill`` kills the worker process that loads it, the first time only."""
+
+    def __init__(self, n: int, marker: str, kill: int, **kw: Any) -> None:
+        super().__init__(n, **kw)
+        self.marker, self.kill = marker, kill
+
+    def load(self, ref: FrameRef) -> Frame:
+        if int(ref.payload["i"]) == self.kill and not os.path.exists(self.marker):
+            Path(self.marker).write_text(str(os.getpid()))
+            os.kill(os.getpid(), signal.SIGKILL)
+        return super().load(ref)
+
+
+def test_killed_worker_task_reruns_elsewhere(tmp_path: Path, cluster: Any) -> None:
+    marker = tmp_path / "killed"
+    src = KillOnceSource(12, str(marker), kill=5, fail=frozenset({1}))
+    ingest(FakeSource(12, fail=frozenset({1})), create_store(tmp_path / "ref"), "fake",
+           shard_frames=3, on_error="skip")
+    res = ingest(src, create_store(tmp_path / "dask"), "fake", shard_frames=3,
+                 on_error="skip", scheduler=cluster.scheduler_address)
+    assert marker.exists()  # a worker really died inside a shard task
+    assert res.frames == 11
+    assert_same_store(tmp_path / "ref", tmp_path / "dask")
+
+
+def test_killed_driver_resumes_on_rerun(tmp_path: Path, cluster: Any) -> None:
+    sys.path.insert(0, str(CHILD.parent))
+    try:
+        from dask_child import source  # type: ignore[import-not-found]
+    finally:
+        sys.path.remove(str(CHILD.parent))
+    ingest(source(), create_store(tmp_path / "ref"), "fake", shard_frames=3, on_error="skip")
+    url, addr = str(tmp_path / "dask"), cluster.scheduler_address
+    with subprocess.Popen([sys.executable, str(CHILD), url, addr], stdout=subprocess.PIPE,
+                          text=True) as proc:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            if line.startswith("progress"):
+                proc.send_signal(signal.SIGKILL)
+                break
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    assert [f.check for f in validate_store(url)] == ["incomplete"]
+    rerun = subprocess.run([sys.executable, str(CHILD), url, addr], check=True,
+                           capture_output=True, text=True)
+    resumed = int(rerun.stdout.strip().splitlines()[-1].split()[1])
+    assert resumed >= 1  # shards of the killed run were kept, not redone
+    assert_same_store(tmp_path / "ref", tmp_path / "dask")
+
+
+def test_scheduler_flag_and_errors(tmp_path: Path) -> None:
+    assert parse_scheduler("local").workers == (os.cpu_count() or 1)
+    assert parse_scheduler("local:2").workers == 2
+    assert parse_scheduler("tcp://host:8786").address == "tcp://host:8786"
+    for bad in ("local:0", "local:x", "http://host", "host:8786"):
+        with pytest.raises(UsageError, match="--scheduler"):
+            parse_scheduler(bad)
+    import dask
+
+    with dask.config.set({"distributed.comm.timeouts.connect": "1s"}), pytest.raises(
+            SchedulerError, match="cannot reach the Dask scheduler"):
+        list(map_tasks("tcp://127.0.0.1:9", abs, [1]))
+    with pytest.raises(UsageError, match="not both"):
+        ingest(FakeSource(4), create_store(tmp_path / "s"), "f", workers=2, scheduler="local:1")
+    assert open_store is not None
