@@ -18,9 +18,10 @@ def run_pipeline(config: PipelineConfig, out: str, *, start: str | None = None,
     (``RUN/config.toml`` keeps the configuration each call used)."""
     from pathlib import Path
 
-    from dsttrain.pipeline.stages import STAGES
+    from dsttrain.pipeline.stages import STAGES, Names
 
     run = Path(out)
+    Names(config, run)  # a bad tag is an error before any stage runs
     run.mkdir(parents=True, exist_ok=True)
     if config.text:
         (run / "config.toml").write_text(config.text)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import shutil
 from collections.abc import Callable
 from pathlib import Path
@@ -40,6 +41,9 @@ class Names:
     def __init__(self, config: PipelineConfig, run: Path) -> None:
         r, a = config.run, config.adjust
         self.tag = r.tag or run.resolve().name
+        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", self.tag):
+            raise UsageError(f"[run] tag = {self.tag!r} (default: the RUN folder's name): layer "
+                             "names need letters, digits, '_', '.', '-'; set [run] tag")
         suffix = "" if a.method == "fov" else f"_{a.method}"
         self.source = r.source
         self.target = r.target
