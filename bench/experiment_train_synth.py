@@ -29,6 +29,7 @@ record in the issue note, not a benchmark.
 from __future__ import annotations
 
 import argparse
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -51,7 +52,12 @@ CANVAS = (320, 192)  # W×H of the DDAD-like target canvas
 
 
 def build_store(root: Path, frames: int) -> str:
-    store = create_store(root / "store")
+    """The two-domain store under ``root/store`` (reused when a previous run built it)."""
+    if (root / "store" / "dst.json").is_file():
+        store = open_store(root / "store")
+        if {"kitti_on_ddad", "ddad_on_ddad"} <= set(store.domains):
+            return store.url
+    store = create_store(root / "store", overwrite=True)
     for fmt, size, camera, seed in (("kitti", (414, 125), "image_02", 0),
                                     ("ddad", CANVAS, "CAMERA_01", 1)):
         recs = record(fmt, SynthConfig(frames=frames, sequences=2, seed=seed, size=size))
@@ -121,6 +127,8 @@ def main() -> None:
     print(f"store: {time.perf_counter() - t0:.0f} s, domains kitti_on_ddad + ddad_on_ddad on "
           f"the {CANVAS[0]}x{CANVAS[1]} canvas, {args.frames} frames per sequence")
     target = "ddad_on_ddad"
+    for name in ("run_self", "run_sup"):  # this script's own runs of an earlier invocation
+        shutil.rmtree(root / name, ignore_errors=True)
     common = dict(store=url, domains=("kitti_on_ddad", target), split="train", size=size,
                   batch=args.batch, seed=0, pose_encoder=args.pose_encoder)
 
