@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from dstdata.camera import apply_affine
+from dstdata.errors import UsageError
 from dstdata.fov import adjust_frame, frame_affine
 from dstdata.testing import make_frame
 from dstdata.types import Frame, Intrinsics
@@ -183,3 +184,114 @@ def test_area_path_keeps_an_edge_where_the_geometry_puts_it(shrink: int, edge: f
     col = adj.frame.image[:, 50, 0].astype(np.float64)
     want = (edge - 100 - src.cy) / shrink + canvas.cy
     assert _crossing(col, 120.0) == pytest.approx(want, abs=0.05)
+
+
+# -- found by the mutation check (bench/run_mutation.py fov; docs/testing.md) ----------------
+
+
+def _shift_frame() -> tuple[Frame, Intrinsics]:
+    """A 6×4 source on a 12×8 canvas, same focal length, shifted by (2.5, 1.5): canvas pixel
+    x samples source x − 2.5, so canvas columns 2 and 8 map exactly onto the source edges
+    −0.5 and 5.5 (inside, by the convention), column 1 and 9 outside."""
+    src = Intrinsics(50.0, 50.0, 2.5, 1.5, 6, 4)
+    canvas = Intrinsics(50.0, 50.0, 5.0, 3.0, 12, 8)
+    rng = np.random.default_rng(3)
+    f = _frame(
+        src,
+        depth=rng.uniform(1, 50, (4, 6)).astype(np.float32),
+        depth_kind="dense",
+        semantic=rng.integers(0, 19, (4, 6)).astype(np.uint8),
+        instance=rng.integers(1, 1000, (4, 6)).astype(np.int32),
+        motion=rng.integers(1, 2, (4, 6)).astype(np.uint8),
+        extra={"note": 1},
+    )
+    return f, canvas
+
+
+def test_nearest_planes_and_valid_at_the_exact_image_edges() -> None:
+    f, canvas = _shift_frame()
+    adj = adjust_frame(f, canvas)
+    # columns 2..8 and rows 1..5 are real: x − 2.5 ∈ [−0.5, 5.5], y − 1.5 ∈ [−0.5, 3.5]
+    cols, rows = np.arange(2, 9), np.arange(1, 6)
+    want_valid = np.zeros((8, 12), dtype=np.uint8)
+    want_valid[np.ix_(rows, cols)] = 1
+    np.testing.assert_array_equal(adj.valid, want_valid)
+    np.testing.assert_array_equal(adj.frame.extra["valid"], want_valid)
+    assert adj.frame.extra["note"] == 1
+    # nearest source pixel: floor(x − 2.5 + 0.5) = x − 2, the right/bottom edge clipped in
+    ix = np.clip(cols - 2, 0, 5)
+    iy = np.clip(rows - 1, 0, 3)
+    for name, fill in (("depth", 0), ("semantic", 255), ("instance", 0), ("motion", 0)):
+        got, src = getattr(adj.frame, name), getattr(f, name)
+        want = np.full((8, 12), fill, dtype=src.dtype)
+        want[np.ix_(rows, cols)] = src[np.ix_(iy, ix)]
+        np.testing.assert_array_equal(got, want, err_msg=name)
+        assert got.dtype == src.dtype, name
+
+
+def test_frame_without_optional_planes_stays_without_them() -> None:
+    f, canvas = _shift_frame()
+    f = replace(f, depth=None, depth_kind="none", semantic=None, instance=None, motion=None)
+    adj = adjust_frame(f, canvas)
+    assert (adj.frame.depth, adj.frame.semantic, adj.frame.instance, adj.frame.motion) == (
+        None, None, None, None)
+
+
+@pytest.mark.parametrize("method", ["naive-crop", "naive-resize"])
+def test_adjust_frame_applies_the_method_it_is_given(method: str) -> None:
+    src = Intrinsics(100.0, 100.0, 31.5, 15.5, 64, 32)
+    canvas = Intrinsics(40.0, 40.0, 15.5, 11.5, 32, 24)
+    f = _frame(src)
+    a, k = frame_affine(src, canvas, method)
+    adj = adjust_frame(f, canvas, method=method)
+    np.testing.assert_array_equal(adj.affine, a)
+    assert adj.frame.intrinsics == k and k != canvas
+
+
+def test_sparse_points_past_the_right_and_bottom_edges_are_dropped() -> None:
+    # scale 1, shift (+1, +1): source column 3 / row 3 land on canvas column / row 4 = W, H
+    src = Intrinsics(50.0, 50.0, 1.5, 1.5, 4, 4)
+    canvas = Intrinsics(50.0, 50.0, 2.5, 2.5, 4, 4)
+    depth = np.zeros((4, 4), dtype=np.float32)
+    depth[0, 3], depth[3, 0], depth[1, 1] = 7.0, 8.0, 9.0
+    adj = adjust_frame(_frame(src, depth=depth, depth_kind="lidar"), canvas)
+    want = np.zeros((4, 4), dtype=np.float32)
+    want[2, 2] = 9.0
+    np.testing.assert_array_equal(adj.frame.depth, want)
+    assert adj.frame.depth.dtype == np.float32
+
+
+def test_area_path_is_the_block_mean_for_an_integer_shrink() -> None:
+    # 8× shrink on aligned grids: each canvas pixel is exactly an 8×8 source block, and an
+    # area-weighted resampling gives that block's mean (plain bilinear would average 2×2)
+    src = Intrinsics(800.0, 800.0, 399.5, 199.5, 800, 400)
+    canvas = Intrinsics(100.0, 100.0, 49.5, 24.5, 100, 50)
+    img = np.random.default_rng(5).integers(0, 256, (400, 800, 3)).astype(np.uint8)
+    out = adjust_frame(_frame(src, image=img), canvas).frame.image.astype(np.float64)
+    want = img.reshape(50, 8, 100, 8, 3).mean(axis=(1, 3))
+    assert np.abs(out - want).max() <= 1.5
+
+
+def test_area_path_moves_a_dot_off_centre_in_x_and_y_differently() -> None:
+    # the x and y offsets of the affine differ (canvas principal point off-centre)
+    src = Intrinsics(800.0, 800.0, 399.5, 199.5, 800, 400)
+    canvas = Intrinsics(100.0, 100.0, 40.25, 30.75, 100, 50)
+    x0, y0 = 430.0, 180.0
+    adj = adjust_frame(_frame(src, image=_blob(800, 400, x0, y0, 24.0)), canvas)
+    cx, cy = _centroid(adj.frame.image)
+    assert cx == pytest.approx((x0 - 399.5) / 8 + 40.25, abs=0.05)
+    assert cy == pytest.approx((y0 - 199.5) / 8 + 30.75, abs=0.05)
+
+
+@pytest.mark.parametrize(
+    ("src_f", "canvas_f"),
+    [((1e-200, 1.0), (1e200, 1.0)),  # fx ratio overflows to inf
+     ((1e200, 1.0), (1e-200, 1.0)),  # fx ratio underflows to 0
+     ((1.0, 1e200), (1.0, 1e-200))],  # fy ratio underflows to 0
+)
+def test_degenerate_affine_is_refused(src_f: tuple[float, float],
+                                      canvas_f: tuple[float, float]) -> None:
+    src = Intrinsics(src_f[0], src_f[1], 3.5, 3.5, 8, 8)
+    canvas = Intrinsics(canvas_f[0], canvas_f[1], 3.5, 3.5, 8, 8)
+    with pytest.raises(UsageError, match="degenerate affine"):
+        adjust_frame(_frame(src), canvas)
