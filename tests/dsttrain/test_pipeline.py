@@ -212,3 +212,26 @@ def test_the_recipe_end_to_end_on_the_synthetic_world(tmp_path: Path) -> None:
     data["masks"].update(R=20.0)
     again = run_pipeline(load_config(write(tmp_path / "c.toml")), str(run))
     assert again.ran == ORDER[ORDER.index("masks"):]
+
+
+def test_an_interrupted_stage_stays_running_and_resumes(tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    from dsttrain.pipeline.runner import StageContext, StageInterrupted, run_stages
+    from dsttrain.pipeline.stages import Names
+
+    def stop(ctx: StageContext) -> dict[str, object]:
+        raise StageInterrupted("stopped after a checkpoint")
+
+    stages = tuple(replace(s, fn=stop) if s.name == "segment" else s
+                   for s in fakes.FAKE_STAGES)
+    cfg = fakes.config()
+    with pytest.raises(StageInterrupted):
+        run_stages(stages, cfg.sections(), tmp_path, config=cfg, log=lambda _m: None)
+    rec = load_state(tmp_path)["stages"]["segment"]
+    assert rec["status"] == "running" and rec["outputs"] is None and rec["seconds"] >= 0
+    fakes.CALLS.clear()
+    assert fakes.run(tmp_path).ran == ORDER[ORDER.index("segment"):]
+    assert fakes.CALLS[0] == ("segment", True)
+    with pytest.raises(UsageError, match="set \\[run\\] tag"):
+        Names(cfg, tmp_path / "my run")
