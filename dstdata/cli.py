@@ -12,6 +12,20 @@ import logging
 import sys
 from collections.abc import Callable, Sequence
 
+from dstdata.cli_args import (
+    ArgParser,
+    existing_dir,
+    existing_file,
+    finite_float,
+    non_negative_int,
+    open_interval,
+    output_file,
+    percentage,
+    positive_float,
+    positive_int,
+    size_hxw,
+    size_wxh,
+)
 from dstdata.errors import DstDataError, UsageError
 
 __all__ = ["main"]
@@ -109,28 +123,28 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
 
 # -- synth --------------------------------------------------------------------------------
-def _size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"size {text!r}: expected WxH, e.g. 1242x375") from None
-    return w, h
-
-
 def _add_synth(sub: argparse._SubParsersAction) -> None:
     from dstdata.synth.writers import WRITERS
 
     p = sub.add_parser("synth", help="write a synthetic drive in a dataset's native layout")
     p.add_argument("--format", required=True, choices=sorted(WRITERS))
     p.add_argument("--out", required=True, help="output folder (must be empty)")
-    p.add_argument("--frames", type=int, default=20, help="frames per sequence (default 20)")
-    p.add_argument("--sequences", type=int, default=1, help="number of drives (default 1)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--size", type=_size, help="image size WxH (default: the dataset's own)")
+    p.add_argument(
+        "--frames", type=positive_int, default=20,
+        help="frames per sequence (default %(default)s)",
+    )
+    p.add_argument(
+        "--sequences", type=positive_int, default=1,
+        help="number of drives (default %(default)s)",
+    )
+    p.add_argument("--seed", type=non_negative_int, default=0)
+    p.add_argument("--size", type=size_wxh, help="image size WxH (default: the dataset's own)")
     focal = p.add_mutually_exclusive_group()
-    focal.add_argument("--fov-deg", type=float, help="horizontal field of view in degrees")
-    focal.add_argument("--fx", type=float, help="focal length in pixels")
-    p.add_argument("--camera-height", type=float, help="camera height above the road, metres")
+    focal.add_argument(
+        "--fov-deg", type=open_interval(0, 180, "degrees"), help="horizontal field of view"
+    )
+    focal.add_argument("--fx", type=positive_float, help="focal length in pixels")
+    p.add_argument("--camera-height", type=positive_float, help="above the road, metres")
     p.add_argument(
         "--cameras",
         help="comma-separated subset of the rig's cameras (formats "
@@ -151,6 +165,7 @@ def _cmd_synth(args: argparse.Namespace) -> int:
         fov_deg=args.fov_deg,
         fx=args.fx,
         camera_height_m=args.camera_height,
+        cameras=None if args.cameras is None else tuple(args.cameras.split(",")),
     )
     progress = _progress(config.frames * config.sequences, f"synth {args.format}")
     files = synthesize(args.format, args.out, config, overwrite=args.overwrite, progress=progress)
@@ -171,21 +186,30 @@ def _add_ingest(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--camera", help="the dataset's own camera name (default: its front camera)")
     split = p.add_mutually_exclusive_group()
     split.add_argument("--split", help="a named split of the dataset")
-    split.add_argument("--split-file", help="a split file in the dataset's own syntax")
+    split.add_argument(
+        "--split-file", type=existing_file,
+        help="a split file in the dataset's own syntax",
+    )
     p.add_argument(
         "--depth",
         help="which ground truth when the dataset has several (kitti: velodyne | annotated)",
     )
-    p.add_argument("--workers", type=int, default=1, help="decoding processes (default 1)")
+    p.add_argument(
+        "--workers", type=positive_int, default=1,
+        help="decoding processes (default %(default)s)",
+    )
     _add_scheduler(p)
-    p.add_argument("--limit", type=int, help="ingest only the first N planned frames")
+    p.add_argument("--limit", type=positive_int, help="ingest only the first N planned frames")
     p.add_argument(
         "--on-error",
         choices=ON_ERROR,
         default="raise",
         help="raise: stop at the first bad frame; skip: leave it out and report it",
     )
-    p.add_argument("--shard-frames", type=int, default=16, help="frames per shard (default 16)")
+    p.add_argument(
+        "--shard-frames", type=positive_int, default=16,
+        help="frames per shard (default %(default)s)",
+    )
     p.add_argument("--overwrite", action="store_true", help="replace an existing domain")
     p.set_defaults(handler=_cmd_ingest)
 
@@ -235,11 +259,6 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
 
 
 # -- adjust -------------------------------------------------------------------------------
-def _hxw(text: str) -> tuple[int, int]:
-    h, w = _size(text)
-    return h, w
-
-
 def _add_adjust(sub: argparse._SubParsersAction) -> None:
     from dstdata.fov import METHODS
 
@@ -250,14 +269,15 @@ def _add_adjust(sub: argparse._SubParsersAction) -> None:
     p.add_argument("store", help="store path or fsspec URL")
     p.add_argument("--source", required=True, help="domain to adjust")
     p.add_argument("--target", help="domain whose camera (median K) defines the canvas")
-    p.add_argument("--size", required=True, type=_hxw, help="canvas size HxW, e.g. 320x1024")
+    p.add_argument("--size", required=True, type=size_hxw, help="canvas size HxW, e.g. 320x1024")
     p.add_argument("--out", required=True, help="name of the derived domain")
     p.add_argument("--method", choices=METHODS, default="fov")
     p.add_argument("--split", help="adjust only frames of this split")
-    p.add_argument("--workers", type=int, default=1, help="processes, one shard each at a time")
+    p.add_argument("--workers", type=positive_int, default=1, help="processes, one shard each")
     _add_scheduler(p)
     for name in ("fx", "fy", "cx", "cy"):
-        p.add_argument(f"--{name}", type=float, help=f"explicit canvas {name} (px, at --size)")
+        kind = positive_float if name.startswith("f") else finite_float
+        p.add_argument(f"--{name}", type=kind, help=f"explicit canvas {name} (px, at --size)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing domain")
     p.set_defaults(handler=_cmd_adjust)
 
@@ -307,8 +327,8 @@ def _add_show(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("show", help="save a preview PNG of one frame: RGB, depth, masks")
     p.add_argument("store", help="store path or fsspec URL")
     p.add_argument("--domain", required=True)
-    p.add_argument("--index", type=int, default=0)
-    p.add_argument("--out", default="preview.png")
+    p.add_argument("--index", type=non_negative_int, default=0, help="frame index (default 0)")
+    p.add_argument("--out", type=output_file, default="preview.png", help="PNG file to write")
     p.add_argument("--layer", help="draw the RGB and this layer only (pred/…, seg/…, masks/…)")
     p.set_defaults(handler=_cmd_show)
 
@@ -318,6 +338,11 @@ def _cmd_show(args: argparse.Namespace) -> int:
     from dstdata.store import open_store
 
     domain = open_store(args.store).domain(args.domain)
+    if args.index >= len(domain):
+        raise UsageError(
+            f"--index {args.index}: domain {args.domain!r} has {len(domain)} frames "
+            f"(0..{len(domain) - 1})"
+        )
     panels = save_preview(domain, args.index, args.out, layer=args.layer)
     print(f"wrote {args.out} ({', '.join(panels)})")
     return 0
@@ -350,7 +375,10 @@ def _add_layers(sub: argparse._SubParsersAction) -> None:
         help="FILE.npz keyed by frame_key or index, or a folder of <frame_key>.npy|.png",
     )
     im.add_argument(
-        "--scale", type=float, default=1.0, help="multiply values (1/256 for KITTI 16-bit PNG)"
+        "--scale",
+        type=finite_float,
+        default=1.0,
+        help="multiply values (1/256 for KITTI 16-bit PNG)",
     )
     im.add_argument(
         "--resize",
@@ -365,7 +393,7 @@ def _add_layers(sub: argparse._SubParsersAction) -> None:
     ex.add_argument("store", help="store path or fsspec URL")
     ex.add_argument("--domain", required=True)
     ex.add_argument("--name", required=True)
-    ex.add_argument("--out", required=True, help="FILE.npz")
+    ex.add_argument("--out", required=True, type=output_file, help="FILE.npz")
     ex.set_defaults(handler=_cmd_layers_export)
 
 
@@ -449,9 +477,15 @@ def _add_segment(sub: argparse._SubParsersAction) -> None:
         choices=["components"],
         help="components: 8-connected components of each vehicle class",
     )
-    p.add_argument("--batch", type=int, default=4, help="frames per model run (default 4)")
+    p.add_argument(
+        "--batch", type=positive_int, default=4,
+        help="frames per model run (default %(default)s)",
+    )
     p.add_argument("--device", choices=["cpu", "cuda"], default="cpu")
-    p.add_argument("--workers", type=int, default=0, help="processes, one session each")
+    p.add_argument(
+        "--workers", type=non_negative_int, default=0,
+        help="processes, one session each",
+    )
     p.add_argument("--overwrite", action="store_true", help="replace layers with other content")
     p.set_defaults(handler=_cmd_segment)
 
@@ -498,16 +532,19 @@ def _add_masks(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sup", required=True, help="supervised depth layer (or array), e.g. pred/sup")
     p.add_argument("--semantic", help="trainId layer (default seg/semantic, else semantic)")
     p.add_argument("--instance", help="instance layer (default seg/instance, else instance)")
-    p.add_argument("--C", type=float, default=d.C, help=f"cutoff (default {d.C:g})")
+    p.add_argument("--C", type=finite_float, default=d.C, help=f"cutoff (default {d.C:g})")
     p.add_argument(
-        "--R", type=float, default=d.R, help=f"percent of a vehicle's pixels (default {d.R:g})"
+        "--R", type=percentage, default=d.R, help=f"percent of a vehicle's pixels (default {d.R:g})"
     )
     p.add_argument("--criterion", choices=CRITERIA, default=d.criterion)
-    p.add_argument("--min-road-px", type=int, default=d.min_road_px,
+    p.add_argument("--min-road-px", type=non_negative_int, default=d.min_road_px,
                    help=f"fewer road pixels: no mask, reported (default {d.min_road_px})")
-    p.add_argument("--min-vehicle-px", type=int, default=d.min_vehicle_px,
+    p.add_argument("--min-vehicle-px", type=non_negative_int, default=d.min_vehicle_px,
                    help=f"smaller vehicles are not judged (default {d.min_vehicle_px})")
-    p.add_argument("--dilate", type=int, default=d.dilate, help="grow the mask by PX pixels")
+    p.add_argument(
+        "--dilate", type=non_negative_int, default=d.dilate,
+        help="grow the mask by PX pixels",
+    )
     p.add_argument("--out", default="masks/motion", help="layer to write (default masks/motion)")
     p.add_argument("--overwrite", action="store_true", help="replace a layer with other content")
     p.set_defaults(handler=_cmd_masks)
@@ -559,8 +596,11 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
         "adjust KITTI onto the DDAD camera, validate, summarize",
     )
     p.add_argument("--out", default="demo-store", help="store to write (default demo-store)")
-    p.add_argument("--frames", type=int, default=12, help="frames per sequence (default 12)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--frames", type=positive_int, default=12,
+        help="frames per sequence (default %(default)s)",
+    )
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--overwrite", action="store_true", help="replace an existing demo store")
     p.set_defaults(handler=_cmd_demo)
 
@@ -596,7 +636,10 @@ def _add_repair(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("store", help="store path or fsspec URL")
     p.add_argument("--domain", required=True, help="the domain to repair")
-    p.add_argument("--root", help="the dataset's root, when it moved since the ingest")
+    p.add_argument(
+        "--root", type=existing_dir,
+        help="the dataset's root, when it moved since the ingest",
+    )
     p.set_defaults(handler=_cmd_repair)
 
 
@@ -691,7 +734,7 @@ COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="dstdata", description=__doc__.splitlines()[0])
+    parser = ArgParser(prog="dstdata", description=__doc__.splitlines()[0])
     parser.add_argument("-v", "--verbose", action="count", default=0, help="log more (-vv: debug)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add in COMMANDS:
