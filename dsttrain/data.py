@@ -247,6 +247,7 @@ class TripletDataset(torch.utils.data.Dataset[dict[str, Any]]):
     ) -> None:
         dom = _open(domain)
         self.url, self.name = dom.store.url, dom.name
+        self.cache = dom.store.cache  # workers read through the same local cache
         self.offsets = tuple(int(o) for o in offsets)
         if 0 not in self.offsets or len(set(self.offsets)) != len(self.offsets):
             raise UsageError(
@@ -331,7 +332,8 @@ class TripletDataset(torch.utils.data.Dataset[dict[str, Any]]):
     def domain(self) -> Domain:
         """The domain, opened once per process (re-opened after a fork)."""
         if self._domain is None or self._pid != os.getpid():
-            self._domain, self._pid = open_store(self.url).domain(self.name), os.getpid()
+            store = open_store(self.url, cache=self.cache)
+            self._domain, self._pid = store.domain(self.name), os.getpid()
         return self._domain
 
     # -- epoch and augmentation ---------------------------------------------------------

@@ -176,7 +176,7 @@ def load_table(domain: Domain) -> pa.Table:
         )
 
     try:
-        data = domain.store.location.read_bytes(path)
+        data = domain.read_file(path)  # through the store's cache, if it has one
     except FileNotFoundError:
         raise damaged("is missing") from None
     if sha256_hex(data) != domain.entry["table_sha256"]:

@@ -50,13 +50,21 @@ def _dumps(obj: Any) -> bytes:
 class Store:
     """A store at a local path or fsspec URL.  Use :func:`open_store` / :func:`create_store`."""
 
-    def __init__(self, location: StoreLocation, manifest: dict[str, Any]) -> None:
+    def __init__(
+        self, location: StoreLocation, manifest: dict[str, Any], *,
+        cache: str | os.PathLike[str] | None = None,
+    ) -> None:
         self.location = location
         self._manifest = manifest
+        # committed domains of a remote store are read through this local folder
+        # (dstdata.store.cache); None: read directly
+        self.cache = None if cache is None else os.fspath(cache)
 
     # -- opening -----------------------------------------------------------------------
     @classmethod
-    def open(cls, url: str | os.PathLike[str]) -> Store:
+    def open(
+        cls, url: str | os.PathLike[str], *, cache: str | os.PathLike[str] | None = None
+    ) -> Store:
         loc = StoreLocation.parse(url)
         if not loc.exists(MANIFEST):
             if loc.exists("arrays.zarr") or loc.exists("staging"):
@@ -75,7 +83,7 @@ class Store:
                 path=MANIFEST,
             ) from None
         parse_format_version(manifest, f"{loc.url}/{MANIFEST}")
-        return cls(loc, manifest)
+        return cls(loc, manifest, cache=cache)
 
     @classmethod
     def create(cls, url: str | os.PathLike[str], *, overwrite: bool = False) -> Store:
@@ -225,13 +233,46 @@ class Domain:
         self._frames: pa.Table | None = None
         self._arrays: dict[str, Any] = {}
         self._pid = os.getpid()
+        self._cache_fs: Any = None
 
     def __getstate__(self) -> dict[str, Any]:
-        return {"url": self.store.url, "name": self.name}
+        return {"url": self.store.url, "name": self.name, "cache": self.store.cache}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        other = open_store(state["url"]).domain(state["name"])
+        other = open_store(state["url"], cache=state.get("cache")).domain(state["name"])
         self.__dict__.update(other.__dict__)
+
+    # -- reading through the store's cache (dstdata.store.cache) ------------------------
+    @property
+    def cache_fs(self) -> Any:
+        """The :class:`~dstdata.store.cache.CachedReadFileSystem` this domain is read
+        through, or None (a local store, or opened without ``cache``)."""
+        if self.store.cache is None or self.store.location.is_local:
+            return None
+        if self._cache_fs is None:
+            from dstdata.store.cache import CachedReadFileSystem, domain_cache_key
+
+            key = domain_cache_key(self.store.url, self.name, self.entry)
+            self._cache_fs = CachedReadFileSystem(
+                self.store.location.fs, os.path.join(self.store.cache, key)
+            )
+        return self._cache_fs
+
+    def read_file(self, path: str) -> bytes:
+        """The bytes of committed file ``path`` (relative to the store) of this domain."""
+        if self.cache_fs is None:
+            return self.store.location.read_bytes(path)
+        data: bytes = self.cache_fs.cat_file(self.store.location.path(path))
+        return data
+
+    def _zarr_root(self) -> Any:
+        """What ``zarr.open_group`` opens for reading: the store's ``arrays.zarr`` URL, or a
+        Zarr store over the cache."""
+        if self.cache_fs is None:
+            return self.store.location.zarr_url()
+        from dstdata.store.cache import zarr_store
+
+        return zarr_store(self.cache_fs, self.store.location.path("arrays.zarr"))
 
     # -- metadata ----------------------------------------------------------------------
     @property
@@ -280,7 +321,7 @@ class Domain:
                     f"domain {self.name!r} has no array or layer {name!r}; it has arrays "
                     f"{list(self.array_names)} and layers {list(self.layers)}"
                 )
-            group = zarr.open_group(self.store.location.zarr_url(), mode="r")
+            group = zarr.open_group(self._zarr_root(), mode="r")
             self._arrays[name] = group[f"{self.name}/{name}"]
         return self._arrays[name]
 
@@ -371,9 +412,14 @@ class Domain:
         return f"Domain({self.name!r}, frames={len(self)}, canvas={w}x{h})"
 
 
-def open_store(url: str | os.PathLike[str]) -> Store:
-    """Open an existing store (local path or fsspec URL such as ``memory://name``)."""
-    return Store.open(url)
+def open_store(
+    url: str | os.PathLike[str], *, cache: str | os.PathLike[str] | None = None
+) -> Store:
+    """Open an existing store (local path or fsspec URL such as ``memory://name``).
+
+    ``cache``: a local folder through which the committed domains of a remote store are
+    read (whole files, downloaded once; see :mod:`dstdata.store.cache`)."""
+    return Store.open(url, cache=cache)
 
 
 def create_store(url: str | os.PathLike[str], *, overwrite: bool = False) -> Store:

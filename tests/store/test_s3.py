@@ -1,0 +1,140 @@
+"""A store on a real S3-compatible server (moto's server mode, over HTTP, through s3fs):
+ingest, adjust, validate, read a frame, stream training epochs — the second one through the
+local cache makes no request at all."""
+
+from __future__ import annotations
+
+import collections
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+moto_server = pytest.importorskip("moto.server")
+s3fs = pytest.importorskip("s3fs")
+boto3 = pytest.importorskip("boto3")
+torch = pytest.importorskip("torch")
+
+from dstdata.adjust import adjust_domain, canvas_from_domain  # noqa: E402
+from dstdata.ingest import ingest  # noqa: E402
+from dstdata.store import create_store, open_store  # noqa: E402
+from dstdata.testing import FakeSource  # noqa: E402
+from dstdata.validate import validate_store  # noqa: E402
+from dsttrain.data import TripletDataset  # noqa: E402
+
+BUCKET = "dst-test"
+
+
+def _drop_s3_instances() -> None:
+    """Forget every cached s3fs instance, closing the HTTP sessions of the asynchronous
+    ones Zarr made in its event loop (s3fs closes only the synchronous ones itself)."""
+    from zarr.core.sync import sync
+
+    for fs in list(s3fs.S3FileSystem._cache.values()):
+        creator = getattr(fs, "_s3creator", None)
+        if fs.asynchronous and creator is not None:
+            sync(creator.__aexit__(None, None, None))
+            fs._s3 = fs._s3creator = None
+    s3fs.S3FileSystem.clear_instance_cache()
+
+
+@pytest.fixture(scope="module")
+def endpoint() -> Iterator[str]:
+    """A moto S3 server on a free local port; credentials and endpoint in the environment
+    (as s3fs/botocore read them on a real deployment)."""
+    server = moto_server.ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
+    server.start()
+    host, port = server.get_host_and_port()
+    url = f"http://{host}:{port}"
+    with pytest.MonkeyPatch.context() as mp:
+        for k, v in {"AWS_ACCESS_KEY_ID": "test", "AWS_SECRET_ACCESS_KEY": "test",
+                     "AWS_DEFAULT_REGION": "us-east-1", "AWS_ENDPOINT_URL": url}.items():
+            mp.setenv(k, v)
+        _drop_s3_instances()  # none bound to another endpoint
+        boto3.client("s3", endpoint_url=url).create_bucket(Bucket=BUCKET)
+        try:
+            yield url
+        finally:
+            _drop_s3_instances()
+            server.stop()
+
+
+@pytest.fixture
+def s3_url(endpoint: str) -> str:
+    return f"s3://{BUCKET}/store-{uuid.uuid4().hex[:8]}"
+
+
+@pytest.fixture
+def requests(monkeypatch: pytest.MonkeyPatch) -> collections.Counter[str]:
+    """Every S3 API call s3fs makes in this process, by operation (``get_object``, …)."""
+    calls: collections.Counter[str] = collections.Counter()
+    original = s3fs.S3FileSystem._call_s3
+
+    async def counting(self: Any, method: Any, *args: Any, **kwargs: Any) -> Any:
+        calls[str(method)] += 1
+        return await original(self, method, *args, **kwargs)
+
+    monkeypatch.setattr(s3fs.S3FileSystem, "_call_s3", counting)
+    return calls
+
+
+def test_ingest_adjust_validate_read_on_s3(s3_url: str, tmp_path: Path,
+                                           requests: collections.Counter[str]) -> None:
+    src = FakeSource(10, fail=frozenset({3}))
+    local = create_store(tmp_path / "local")
+    ingest(src, local, "fake", shard_frames=4, on_error="skip")
+    remote = create_store(s3_url)
+    res = ingest(src, remote, "fake", shard_frames=4, on_error="skip")
+    assert (res.frames, len(res.skipped)) == (9, 1)
+    assert requests["put_object"] > 0  # really over HTTP to the server
+    canvas = canvas_from_domain(remote.domain("fake"), 40, 20)
+    for store in (local, remote):
+        adjust_domain(store, "fake", "adj", canvas)
+    assert validate_store(s3_url, deep=True) == []
+    again = open_store(s3_url)  # a fresh reader: both commits are in the manifest
+    assert again.domains == ("adj", "fake")
+    for name in again.domains:
+        a, b = local.domain(name), again.domain(name)
+        assert a.entry["table_sha256"] == b.entry["table_sha256"]  # same rows, checksums
+        assert b.report() == a.report()
+    fa, fb = local.domain("adj").read_frame(5), again.domain("adj").read_frame(5)
+    np.testing.assert_array_equal(fa.image, fb.image)
+    np.testing.assert_array_equal(fa.extra["valid"], fb.extra["valid"])
+    assert fa.name == fb.name == "fake/seq1/0000000006"
+
+
+def test_second_epoch_through_the_cache_reads_nothing_remote(
+        s3_url: str, tmp_path: Path, requests: collections.Counter[str]) -> None:
+    ingest(FakeSource(8, sequences=1), create_store(s3_url), "fake", shard_frames=4)
+    cache = tmp_path / "cache"
+    direct = TripletDataset(open_store(s3_url).domain("fake"), augment=False)
+    ds = TripletDataset(open_store(s3_url, cache=cache).domain("fake"), augment=False)
+    requests.clear()
+    first = list(torch.utils.data.DataLoader(ds, batch_size=3))
+    assert requests["get_object"] >= 3  # the shard files (image, depth, semantic) came in
+    requests.clear()
+    second = list(torch.utils.data.DataLoader(ds, batch_size=3))
+    assert sum(requests.values()) == 0, dict(requests)
+    reference = list(torch.utils.data.DataLoader(direct, batch_size=3))
+    assert len(first) == len(second) == len(reference) == 2
+    for a, b, c in zip(first, second, reference, strict=True):
+        assert sorted(a) == sorted(c)
+        for key in a:
+            if isinstance(a[key], torch.Tensor):
+                assert torch.equal(a[key], c[key]) and torch.equal(b[key], c[key]), key
+
+
+def test_cache_never_serves_a_rewritten_domain(s3_url: str, tmp_path: Path) -> None:
+    cache = tmp_path / "cache"
+    store = create_store(s3_url)
+    ingest(FakeSource(6, seed=0), store, "fake", shard_frames=4)
+    old = open_store(s3_url, cache=cache).domain("fake").read("image", 2)
+    ingest(FakeSource(6, seed=1), store, "fake", shard_frames=4, overwrite=True)
+    d = open_store(s3_url, cache=cache).domain("fake")
+    new = d.read("image", 2)
+    assert not np.array_equal(old, new)
+    np.testing.assert_array_equal(new, open_store(s3_url).domain("fake").read("image", 2))
+    assert len(list(cache.iterdir())) == 2  # one folder per committed version
