@@ -83,3 +83,31 @@ def test_writing_under_a_running_event_loop(tmp_path: Path) -> None:
         return len(d)
 
     assert asyncio.run(main()) == 5
+
+
+def test_writing_a_shard_never_reads_a_shard_file(tmp_path: Path,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    """A shard is replaced whole: no read-modify-write of the file it replaces (zarr's
+    ``setitem`` of a sharded array loads the existing shard first)."""
+    from zarr.storage import LocalStore
+
+    frames = make_frames(6, size=(32, 20), semantic=True)
+    spec = spec_for_frames(frames, shard_frames=3)
+    store = create_store(tmp_path / "s")
+    writer = store.domain_writer("d", spec)
+    writer.write_shard(0, frames[:3])  # the file exists now: a rewrite could read it back
+    reads: list[str] = []
+    orig = LocalStore.get
+
+    async def spy(self: LocalStore, key: str, *a: object, **k: object) -> object:
+        reads.append(key)
+        return await orig(self, key, *a, **k)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(LocalStore, "get", spy)
+    writer.write_shard(0, frames[:3])
+    writer.write_shard(1, frames[3:])
+    assert [k for k in reads if "/c/" in k] == []
+    monkeypatch.setattr(_shardenc, "supported", lambda arr: False)  # the generic path does read
+    writer._writable = None
+    writer.write_shard(1, frames[3:])
+    assert [k for k in reads if "/c/" in k]
