@@ -708,6 +708,10 @@ def _cmd_lease_break(args: argparse.Namespace) -> int:
     from dstdata.store.lock import break_lease, lease_parts
 
     loc = open_store(args.store).location
+    if args.layer is not None:
+        from dstdata.store.layers import check_layer_name
+
+        check_layer_name(args.layer)
     what = f"domain {args.domain!r}" + (f" layer {args.layer!r}" if args.layer else "")
     lease = break_lease(loc, lease_parts(args.domain, args.layer), what=what, force=args.force)
     if lease is None:

@@ -8,7 +8,8 @@
     │   ├── PoseError                          not a rigid transform, non-unit quaternion
     │   ├── ShapeError                         an array of the wrong shape or dtype
     │   ├── WeightsError                       a weights file whose keys/shapes do not fit the net
-    │   └── ModelCardError                     a segmenter card off its schema, a model off its card
+    │   ├── ModelCardError                     a segmenter card off its schema, a model off its card
+    │   └── FrameIndexError (IndexError)       a frame index outside a domain's frames
     ├── SourceError                            a dataset on disk cannot be read as it should
     │   ├── MissingFileError (FileNotFoundError)
     │   ├── CalibrationError                   missing or malformed calibration line/record
@@ -38,6 +39,7 @@ __all__ = [
     "CorruptStoreError",
     "DomainNotFoundError",
     "DstDataError",
+    "FrameIndexError",
     "IncompleteStoreError",
     "IntrinsicsError",
     "InvalidValueError",
@@ -98,6 +100,11 @@ class ModelCardError(InvalidValueError):
     unknown trainId, or describes another model than its ``.onnx`` (input/output names, ranks,
     dtypes, class count).  The message names the card file, the field as a JSON path, the
     value found and the value expected."""
+
+
+class FrameIndexError(InvalidValueError, IndexError):
+    """A frame index outside ``0 .. len(domain) - 1`` (also an :class:`IndexError`, so
+    sequence iteration over a domain still stops at its end)."""
 
 
 class SourceError(DstDataError):

@@ -103,6 +103,8 @@ def ingest(
     if scheduler is not None and workers > 1:
         raise UsageError("give workers (--workers) or a scheduler (--scheduler), not both: "
                          "with a scheduler the cluster's workers decode")
+    if limit is not None and (not isinstance(limit, int) or limit < 1):
+        raise UsageError(f"limit={limit!r} (--limit), expected an integer ≥ 1 (None: every frame)")
     refs = list(source.plan() if refs is None else refs)
     if limit is not None:
         refs = refs[:limit]

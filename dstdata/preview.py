@@ -157,5 +157,11 @@ def save_preview(
     cv2.putText(banner, title, (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255, 255), 1)
     rgba = np.vstack([banner, grid])
     bgra = rgba[..., [2, 1, 0, 3]]
-    cv2.imwrite(str(out), bgra)
+    ok, png = cv2.imencode(".png", bgra)
+    if not ok:  # pragma: no cover - encoding an RGBA uint8 image does not fail
+        raise UsageError(f"{out}: the preview could not be encoded as PNG")
+    try:
+        Path(out).write_bytes(png.tobytes())
+    except OSError as exc:  # cv2.imwrite would only return False
+        raise UsageError(f"{out}: cannot write the preview PNG ({exc})") from exc
     return list(panels)

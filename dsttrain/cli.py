@@ -56,12 +56,23 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from dstdata.cli_args import (
+    DEVICES,
+    ArgParser,
+    existing_file,
+    factor,
+    non_negative_int,
+    output_file,
+    positive_float,
+    positive_int,
+    size_hxw32,
+)
 from dstdata.errors import DstDataError, InvalidValueError, MissingFileError, UsageError
 from dsttrain.metrics import CROPS, evaluate_depth
 from dsttrain.pipeline.cli import build_demo, build_run, cmd_demo, cmd_run
 from dsttrain.scale import fit_scale
 
-__all__ = ["COMMANDS", "NpzImages", "main"]
+__all__ = ["COMMANDS", "NpzImages", "build_parser", "main"]
 
 
 def _natural_key(name: str) -> list[Any]:
@@ -159,13 +170,14 @@ def _build_fit_scale(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gt", default=None, help="npz of GT depth (m), same keys (.npz form)")
     p.add_argument("--method", choices=["pairwise", "origin"], default="pairwise",
                    help="pairwise Theil–Sen (the paper) or median of gt/pred")
-    p.add_argument("--filter", type=float, default=None, metavar="MAX_ABS_REL_NORM",
+    p.add_argument("--filter", type=positive_float, default=None, metavar="MAX_ABS_REL_NORM",
                    help="also fit on pixels with AbsRel_norm below this (paper: 0.15)")
-    p.add_argument("--cap", type=float, default=80.0, help="valid GT below this (m)")
-    p.add_argument("--max-points", type=int, default=None, metavar="N",
+    p.add_argument("--cap", type=positive_float, default=80.0, help="valid GT below this (m)")
+    p.add_argument("--max-points", type=positive_int, default=None, metavar="N",
                    help="pooled pixels for an exact fit; more are subsampled uniformly")
-    p.add_argument("--out", required=True, help="fit.json to write")
-    p.add_argument("--plot", default=None, help="scatter PNG (Figure 4) to write")
+    p.add_argument("--out", required=True, type=output_file, help="fit.json to write")
+    p.add_argument("--plot", default=None, type=output_file,
+                   help="scatter PNG (Figure 4) to write")
 
 
 def _cmd_fit_scale_store(args: argparse.Namespace) -> int:
@@ -232,17 +244,18 @@ def _build_evaluate(p: argparse.ArgumentParser) -> None:
                    help="npz of predicted depth, or the store form's layer pred/NAME")
     p.add_argument("--gt", default=None, help="npz of GT depth (m), same keys (.npz form)")
     how = p.add_mutually_exclusive_group()
-    how.add_argument("--scale", default=None, metavar="FIT_JSON",
+    how.add_argument("--scale", default=None, type=existing_file, metavar="FIT_JSON",
                      help="multiply predictions by G_dscale from this fit.json")
     how.add_argument("--median-scaling", action="store_true",
                      help="scale each image by median(gt)/median(pred)")
     p.add_argument("--crop", choices=CROPS, default="none", help="evaluation crop")
-    p.add_argument("--cap", type=float, default=80.0, help="max GT depth and prediction (m)")
+    p.add_argument("--cap", type=positive_float, default=80.0,
+                   help="max GT depth and prediction (m)")
     p.add_argument("--native", action="store_true",
                    help="store form, derived domain: score on the source frames' own pixels")
-    p.add_argument("--per-frame", default=None, metavar="CSV",
+    p.add_argument("--per-frame", default=None, type=output_file, metavar="CSV",
                    help="store form: also write one row of metrics per frame")
-    p.add_argument("--out", required=True, help="metrics.json to write")
+    p.add_argument("--out", required=True, type=output_file, help="metrics.json to write")
 
 
 def _read_scale(path: str) -> float:
@@ -313,33 +326,36 @@ def _build_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--split", default=None, help="keep target frames of this split (default: "
                    "every frame with both neighbours)")
     length = p.add_mutually_exclusive_group()
-    length.add_argument("--steps", type=int, default=None, help="optimiser steps in all")
-    length.add_argument("--epochs", type=int, default=None, help="epochs (default 20)")
-    p.add_argument("--size", default=None, metavar="HxW",
+    length.add_argument("--steps", type=positive_int, default=None, help="optimiser steps in all")
+    length.add_argument("--epochs", type=positive_int, default=None, help="epochs (default 20)")
+    p.add_argument("--size", default=None, type=size_hxw32, metavar="HxW",
                    help="training size, multiples of 32 (default: the canvas)")
-    p.add_argument("--batch", type=int, default=4, help="samples per batch per process")
-    p.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate")
-    p.add_argument("--lr-drop-epoch", type=int, default=15, help="epoch where lr drops")
-    p.add_argument("--lr-drop", type=float, default=0.1, help="lr factor from then on")
+    p.add_argument("--batch", type=positive_int, default=4, help="samples per batch per process")
+    p.add_argument("--lr", type=positive_float, default=1e-4, help="Adam learning rate")
+    p.add_argument("--lr-drop-epoch", type=non_negative_int, default=15,
+                   help="epoch where lr drops")
+    p.add_argument("--lr-drop", type=factor, default=0.1, help="lr factor from then on")
     p.add_argument("--motion-layer", default=None, metavar="NAME",
                    help="array or layer whose non-zero pixels leave the losses")
     p.add_argument("--encoder", choices=["mobilenetv2", "resnet18"], default="mobilenetv2",
                    help="depth encoder")
-    p.add_argument("--encoder-weights", default=None, metavar="FILE",
+    p.add_argument("--encoder-weights", default=None, type=existing_file, metavar="FILE",
                    help="torchvision ImageNet .pth for the depth encoder")
     p.add_argument("--pose-encoder", choices=["resnet18", "mobilenetv2"], default="resnet18")
-    p.add_argument("--pose-weights", default=None, metavar="FILE",
+    p.add_argument("--pose-weights", default=None, type=existing_file, metavar="FILE",
                    help="torchvision ImageNet .pth for the pose encoder")
     p.add_argument("--domain-weights", default=None, metavar="W1,W2",
                    help="sampling proportions per domain (default: the shuffled union)")
-    p.add_argument("--max-depth", type=float, default=80.0, help="sup mode: metres at sigmoid 1")
+    p.add_argument("--max-depth", type=positive_float, default=80.0,
+                   help="sup mode: metres at sigmoid 1")
     p.add_argument("--no-augment", action="store_true", help="no colour jitter / flips")
-    p.add_argument("--device", default="cpu", help="cpu or cuda")
-    p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu", choices=DEVICES, help="cpu or cuda")
+    p.add_argument("--workers", type=non_negative_int, default=0,
+                   help="DataLoader worker processes")
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--deterministic", action="store_true",
                    help="torch.use_deterministic_algorithms(True)")
-    p.add_argument("--checkpoint-every", type=int, default=None, metavar="N",
+    p.add_argument("--checkpoint-every", type=positive_int, default=None, metavar="N",
                    help="also checkpoint every N steps")
     p.add_argument("--resume", action="store_true", help="continue RUN from its last.pt")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -353,7 +369,7 @@ def _csv_list(text: str, flag: str) -> list[str]:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from dsttrain.config import TrainConfig, parse_size  # local: torch is slow to import
+    from dsttrain.config import TrainConfig  # local: torch is slow to import
     from dsttrain.train import train
 
     weights = None
@@ -366,7 +382,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     config = TrainConfig(
         store=args.store, domains=tuple(_csv_list(args.domains, "--domains")), mode=args.mode,
         out=args.out, split=args.split, steps=args.steps, epochs=args.epochs,
-        size=None if args.size is None else parse_size(args.size), batch=args.batch,
+        size=args.size, batch=args.batch,
         lr=args.lr, lr_drop_epoch=args.lr_drop_epoch, lr_drop=args.lr_drop,
         motion_layer=args.motion_layer, encoder=args.encoder,
         encoder_weights=args.encoder_weights, pose_encoder=args.pose_encoder,
@@ -389,22 +405,20 @@ def _build_predict(p: argparse.ArgumentParser) -> None:
     p.add_argument("--domain", required=True, help="domain to predict")
     p.add_argument("--into", required=True, metavar="NAME", help="writes layer pred/NAME")
     p.add_argument("--checkpoint", default="last", help="last, or a checkpoint file")
-    p.add_argument("--batch", type=int, default=8, help="frames per forward pass")
-    p.add_argument("--device", default="cpu", help="cpu or cuda")
-    p.add_argument("--size", default=None, metavar="HxW",
+    p.add_argument("--batch", type=positive_int, default=8, help="frames per forward pass")
+    p.add_argument("--device", default="cpu", choices=DEVICES, help="cpu or cuda")
+    p.add_argument("--size", default=None, type=size_hxw32, metavar="HxW",
                    help="network input size (default: the run's training size)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing layer")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def _cmd_predict(args: argparse.Namespace) -> int:
-    from dsttrain.config import parse_size  # local: torch is slow to import
-    from dsttrain.predict import predict
+    from dsttrain.predict import predict  # local: torch is slow to import
 
     result = predict(args.run, args.store, args.domain, args.into, checkpoint=args.checkpoint,
                      batch=args.batch, device=args.device,
-                     size=None if args.size is None else parse_size(args.size),
-                     overwrite=args.overwrite, progress=not args.no_progress)
+                     size=args.size, overwrite=args.overwrite, progress=not args.no_progress)
     a = result.attrs
     print(f"wrote layer {result.name} of {args.domain} ({len(result.domain)} frames, "
           f"{a['unit']}, checkpoint {a['checkpoint']} step {a['step']})")
@@ -416,23 +430,22 @@ def _build_train_seg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--domains", required=True, help="comma-separated domains with a semantic "
                    "array, e.g. A,B")
     p.add_argument("--out", required=True, metavar="RUN", help="run folder to write")
-    p.add_argument("--size", default=None, metavar="HxW",
+    p.add_argument("--size", default=None, type=size_hxw32, metavar="HxW",
                    help="training size, multiples of 32 (default: the canvas rounded down)")
-    p.add_argument("--steps", type=int, default=500, help="optimiser steps (default 500)")
-    p.add_argument("--batch", type=int, default=4, help="frames per step")
-    p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate")
-    p.add_argument("--device", default="cpu", help="cpu or cuda")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--steps", type=positive_int, default=500, help="optimiser steps (default 500)")
+    p.add_argument("--batch", type=positive_int, default=4, help="frames per step")
+    p.add_argument("--lr", type=positive_float, default=1e-3, help="Adam learning rate")
+    p.add_argument("--device", default="cpu", choices=DEVICES, help="cpu or cuda")
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def _cmd_train_seg(args: argparse.Namespace) -> int:
-    from dsttrain.config import parse_size  # local: torch is slow to import
-    from dsttrain.segnet import SegTrainConfig, train_seg
+    from dsttrain.segnet import SegTrainConfig, train_seg  # local: torch is slow to import
 
     config = SegTrainConfig(
         store=args.store, domains=tuple(_csv_list(args.domains, "--domains")), out=args.out,
-        size=None if args.size is None else parse_size(args.size), steps=args.steps,
+        size=args.size, steps=args.steps,
         batch=args.batch, lr=args.lr, device=args.device, seed=args.seed)
     res = train_seg(config, progress=not args.no_progress)
     print(f"trained {res.step} steps at {res.size[0]}x{res.size[1]}, loss {res.loss:.4f}; "
@@ -475,8 +488,9 @@ COMMANDS: dict[str, tuple[str, Builder, Command]] = {
 """name → (help, argument builder, handler)."""
 
 
-def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="dsttrain", description=__doc__.split("\n")[0])
+def build_parser() -> argparse.ArgumentParser:
+    """The ``dsttrain`` parser: one subparser per :data:`COMMANDS` entry."""
+    parser = ArgParser(prog="dsttrain", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     for name, (text, build, handler) in COMMANDS.items():
         p = sub.add_parser(name, help=text, description=text)
@@ -487,7 +501,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand; returns the exit status (1 on a project error)."""
-    args = _parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
     try:
         status: int = args.handler(args)
     except DstDataError as exc:

@@ -84,6 +84,8 @@ def plot_scale_fit(
     fits = [fit] if filtered is None else [fit, filtered]
     y_max = fit.cap
     x_end = x_max if x_max is not None else 1.25 * fit.cap / fit.G_dscale
+    if not (np.isfinite(x_end) and x_end > 0):  # a fit with G_dscale <= 0 (no real relation)
+        x_end = 1.25 * fit.cap  # still show the data rather than fail on an empty range
     fig = Figure(figsize=(4.6 * (len(fits) + 1), 4.2))
     axes = fig.subplots(1, len(fits) + 1, squeeze=False)
     line_x = np.array([0.0, x_end])

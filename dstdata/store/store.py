@@ -21,6 +21,7 @@ from dstdata import __version__
 from dstdata.errors import (
     CorruptStoreError,
     DomainNotFoundError,
+    FrameIndexError,
     IncompleteStoreError,
     StoreError,
     StoreExistsError,
@@ -99,7 +100,12 @@ class Store:
             raise StoreExistsError(
                 f"{loc.url}: holds arrays but no {MANIFEST}; pass overwrite=True to replace it"
             )
-        loc.fs.makedirs(loc.root, exist_ok=True)
+        if loc.fs.isfile(loc.root):
+            raise StoreError(f"{loc.url}: is a file, not a store folder; choose another path")
+        try:
+            loc.fs.makedirs(loc.root, exist_ok=True)
+        except OSError as exc:  # a file on the path, no permission
+            raise StoreError(f"{loc.url}: cannot create the store folder ({exc})") from exc
         zarr.open_group(loc.zarr_url(), mode="a")
         manifest = {
             "format": FORMAT_NAME,
@@ -309,7 +315,10 @@ class Domain:
     # -- arrays ------------------------------------------------------------------------
     def _check_index(self, index: int) -> None:
         if not 0 <= index < len(self):
-            raise IndexError(f"domain {self.name!r}: index {index} outside [0, {len(self)})")
+            raise FrameIndexError(
+                f"frame index {index}: domain {self.name!r} has {len(self)} frames "
+                f"(0..{len(self) - 1})"
+            )
 
     def array(self, name: str) -> Any:
         """The Zarr array ``name``, an array or a layer (opened once per process)."""

@@ -109,11 +109,16 @@ def synthesize(
     out = Path(out)
     if fmt not in WRITERS:
         raise UsageError(f"unknown format {fmt!r}; expected one of {sorted(WRITERS)}")
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: is a file; expected a folder (empty or absent)")
     if out.exists() and any(out.iterdir()):
         if not overwrite:
             raise StoreExistsError(f"{out} is not empty; pass --overwrite to replace its contents")
         shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # a file on the path, no permission
+        raise UsageError(f"--out {out}: cannot create the folder ({exc})") from exc
     recordings = record(fmt, config, progress=progress)
     files: list[Path] = get_writer(fmt).write(recordings, out)
     log.info("wrote %d files of %s under %s", len(files), fmt, out)

@@ -5,13 +5,16 @@ from __future__ import annotations
 
 import argparse
 
+from dstdata.cli_args import DEVICES, existing_file, positive_int
+
 __all__ = ["build_demo", "build_run", "cmd_demo", "cmd_run"]
 
 
 def build_run(p: argparse.ArgumentParser) -> None:
     from dsttrain.pipeline.stages import STAGE_NAMES
 
-    p.add_argument("config", metavar="CONFIG.toml", help="the recipe (docs/pipeline.md)")
+    p.add_argument("config", metavar="CONFIG.toml", type=existing_file,
+                   help="the recipe (docs/pipeline.md)")
     p.add_argument("--out", required=True, metavar="RUN",
                    help="run folder: stages.json, one folder per stage, report.md")
     p.add_argument("--from", dest="start", default=None, metavar="STAGE", choices=STAGE_NAMES,
@@ -37,10 +40,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 def build_demo(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="DIR",
                    help="writes DIR/raw (synthetic layouts), DIR/store, DIR/run")
-    p.add_argument("--steps", type=int, default=None,
+    p.add_argument("--steps", type=positive_int, default=None,
                    help="optimiser steps of each training (default: the demo's)")
     p.add_argument("--overwrite", action="store_true", help="start DIR afresh")
-    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--device", default="cpu", choices=DEVICES, help="cpu or cuda")
 
 
 def cmd_demo(args: argparse.Namespace) -> int:

@@ -202,11 +202,10 @@ def test_cli_trains_and_resumes(tmp_path: Path, capsys: pytest.CaptureFixture[st
 
 
 @pytest.mark.parametrize(("extra", "message"), [
-    (("--size", "100x64"), "UsageError: size 100x64 (HxW): both must be positive multiples"),
+    # bad --size / --batch values are refused by argparse (exit 2): tests/test_cli_args.py
     (("--domains", "a,,b"), "UsageError: --domains 'a,,b'"),
     (("--domain-weights", "1,x"), "UsageError: --domain-weights '1,x'"),
     (("--domains", "a,zz"), "DomainNotFoundError: "),
-    (("--batch", "0"), "InvalidValueError: train config: batch = 0"),
 ])
 def test_cli_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                  extra: tuple[str, ...], message: str) -> None:

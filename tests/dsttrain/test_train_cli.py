@@ -101,9 +101,9 @@ def test_errors_print_type_and_message(split: tuple[Path, Path, list, list], tmp
     assert main(["evaluate", "--pred", str(tmp_path / "nope.npz"), "--gt", str(g),
                  "--out", out]) == 1
     assert capsys.readouterr().err.startswith("MissingFileError: ")
-    assert main(["fit-scale", "--pred", str(p), "--gt", str(g), "--filter", "-1",
-                 "--out", out]) == 1
-    assert "--filter must be positive" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:  # refused by argparse: tests/test_cli_args.py
+        main(["fit-scale", "--pred", str(p), "--gt", str(g), "--filter", "-1", "--out", out])
+    assert exc.value.code == 2 and "--filter" in capsys.readouterr().err
     bad = tmp_path / "bad.json"
     bad.write_text('{"scale": 3}')
     assert main(["evaluate", "--pred", str(p), "--gt", str(g), "--scale", str(bad),
