@@ -100,6 +100,9 @@ N_SCALES = 4
 _LUMA = np.array([[0.2989, 0.587, 0.114]], dtype=np.float32)  # torchvision's rgb_to_grayscale
 
 
+_TO_FLOAT = (np.arange(256, dtype=np.float32) / np.float32(255.0)).reshape(256, 1)  # v / 255
+
+
 def _blend_(img: NDArray[np.float32], other: float, ratio: float) -> None:
     """In place: ``clamp(ratio·img + (1 − ratio)·other, 0, 1)`` for a scalar ``other``."""
     cv2.addWeighted(img, ratio, img, 0.0, (1.0 - ratio) * other, dst=img)
@@ -119,10 +122,11 @@ def _jitter_one_(img: NDArray[np.float32], order: Sequence[int], factors: Sequen
             m = f * np.eye(3) + (1.0 - f) * np.ones((3, 1)) @ _LUMA.astype(np.float64)
             cv2.transform(img, m, dst=img)
             np.clip(img, 0.0, 1.0, out=img)
-        elif op == 3:
-            hsv = np.asarray(cv2.cvtColor(img, cv2.COLOR_RGB2HSV), np.float32)  # H in degrees
-            hsv[..., 0] = np.mod(hsv[..., 0] + np.float32(360.0 * f), np.float32(360.0))
-            img[...] = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
+        elif op == 3:  # H in degrees; OpenCV's HSV→RGB takes H modulo 360 itself
+            hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV)
+            shift = 360.0 * f if f >= 0 else 360.0 * f + 360.0  # H + shift ≥ 0
+            cv2.add(hsv, (shift, 0.0, 0.0, 0.0), dst=hsv)
+            cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB, dst=img)
         else:
             raise UsageError(f"jitter order {list(order)}: expected a permutation of 0..3")
 
@@ -383,6 +387,8 @@ class TripletDataset(torch.utils.data.Dataset[dict[str, Any]]):
         failure falls back to :meth:`Domain.read` plane by plane, which names the damage; an
         all-zero image plane is re-read that way too (a deleted shard reads as fill)."""
         dom = self.domain
+        if dom.store.location.is_local and dom.cache_fs is None:  # straight from the shards
+            return [dom.read_many(name, ids.tolist()) for name, ids in requests]
 
         def slow(name: str, ids: NDArray[np.int64]) -> NDArray[Any]:
             return np.stack([np.asarray(dom.read(name, int(j))) for j in ids])
@@ -427,6 +433,37 @@ class TripletDataset(torch.utils.data.Dataset[dict[str, Any]]):
             out[f, :h, :w] = 1
         return out
 
+    @staticmethod
+    def _image_chw(
+        img: NDArray[Any],
+        jitter: tuple[tuple[int, ...], float, float, float, float] | None,
+        *,
+        flip: bool,
+    ) -> NDArray[np.float32]:
+        """``(F, H, W, 3)`` RGB (uint8, or float in [0, 1]) → ``(F, 3, H, W)`` float32 in
+        [0, 1], flipped (``flip``, uint8 input only) and jittered (:func:`color_jitter`'s
+        operations) frame by frame through one interleaved scratch plane: uint8 → float by a
+        table of ``v / 255`` (the same float32 values as dividing), the jitter in place, then
+        ``cv2.split`` straight into the planes of the output (no transposing copy)."""
+        n, h, w, _ = img.shape
+        out = np.empty((n, 3, h, w), dtype=np.float32)
+        scratch = np.empty((h, w, 3), dtype=np.float32)
+        for f in range(n):
+            src = img[f]
+            if src.dtype == np.uint8:
+                src = cv2.flip(src, 1) if flip else np.ascontiguousarray(src)
+                cv2.LUT(src, _TO_FLOAT, dst=scratch)
+            else:
+                np.copyto(scratch, src)
+            if jitter is not None:
+                order, *factors = jitter
+                if sorted(order) != [0, 1, 2, 3]:
+                    raise UsageError(
+                        f"jitter order {list(order)}: expected a permutation of 0..3")
+                _jitter_one_(scratch, order, factors)
+            cv2.split(scratch, [out[f, 0], out[f, 1], out[f, 2]])
+        return out
+
     def __getitem__(self, i: int) -> dict[str, Any]:
         if not -len(self) <= i < len(self):
             raise IndexError(f"TripletDataset({self.name!r}): item {i} outside [0, {len(self)})")
@@ -445,12 +482,14 @@ class TripletDataset(torch.utils.data.Dataset[dict[str, Any]]):
         planes = self._read(requests)
         rgb = planes.pop(0)  # (F, H, W, 3) uint8
         valid_u8 = planes.pop(0) if self.has_valid else self._valid_from_size(ids)
-        valid = valid_u8[:, None].astype(np.float32)  # (F, 1, H, W)
+        valid_v = valid_u8[:, None, :, ::-1] if aug.flip and not resize else valid_u8[:, None]
+        valid = np.array(valid_v, dtype=np.float32)  # (F, 1, H, W): flip + convert, one pass
         rest = [p[0] for p in planes]
         motion = np.zeros((1, h, w), np.float32)
         if self.motion_layer is not None:
-            m = rest.pop(0).reshape(*self.canvas, -1)
-            motion = np.any(m > 0, axis=-1)[None].astype(np.float32)
+            m = rest.pop(0)
+            m = np.any(m > 0, axis=-1) if m.ndim == 3 else m > 0
+            motion = m[None].astype(np.float32)
             if resize:
                 motion = _resize_nearest(torch.from_numpy(motion)[None], self.size)[0].numpy()
         depth = None
@@ -464,19 +503,20 @@ class TripletDataset(torch.utils.data.Dataset[dict[str, Any]]):
 
         if resize:
             chw = torch.from_numpy(rgb).permute(0, 3, 1, 2).float().div_(255.0)
-            img = _resize_rgb(chw, self.size).permute(0, 2, 3, 1).numpy()
+            img = _resize_rgb(chw, self.size).permute(0, 2, 3, 1).numpy()  # (F, h, w, 3)
             valid = _resize_nearest(torch.from_numpy(valid), self.size).numpy()
+            if aug.flip:
+                img, valid = img[:, :, ::-1], valid[..., ::-1]
         else:
-            img = np.divide(rgb, np.float32(255.0), dtype=np.float32)  # as torchvision's to_tensor
+            img = rgb
         if aug.flip:
-            img, valid, motion = img[:, :, ::-1], valid[..., ::-1], motion[..., ::-1]
+            motion = motion[..., ::-1]
             depth = None if depth is None else depth[..., ::-1]
-        if aug.jitter is not None:
-            img = color_jitter(img, *aug.jitter)
+        image = self._image_chw(img, aug.jitter, flip=aug.flip and not resize)
 
         k, inv_k = intrinsics_pyramid(*self.intrinsics(i, flip=aug.flip))
         item: dict[str, Any] = {
-            "image": torch.from_numpy(np.ascontiguousarray(img.transpose(0, 3, 1, 2))),
+            "image": torch.from_numpy(image),
             "K": k,
             "inv_K": inv_k,
             "valid": torch.from_numpy(np.ascontiguousarray(valid)),

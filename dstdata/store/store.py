@@ -10,9 +10,10 @@ from __future__ import annotations
 import json
 import logging
 import os
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import pyarrow as pa
 import zarr
 from numpy.typing import NDArray
@@ -240,6 +241,8 @@ class Domain:
         self._arrays: dict[str, Any] = {}
         self._pid = os.getpid()
         self._cache_fs: Any = None
+        self._shard_reader: Any = None
+        self._shard_reader_pid = -1
 
     def __getstate__(self) -> dict[str, Any]:
         return {"url": self.store.url, "name": self.name, "cache": self.store.cache}
@@ -338,6 +341,30 @@ class Domain:
         """Array or layer ``array_name`` at frame ``index``, the whole canvas ``(H, W[, C])``."""
         self._check_index(index)
         return read_plane(self, array_name, index)  # damage on disk → CorruptStoreError
+
+    def read_many(self, array_name: str, indices: Sequence[int]) -> NDArray[Any]:
+        """Frames ``indices`` of ``array_name`` as ``(len(indices), H, W[, C])``, each equal
+        to :meth:`read` of it.  On a local store the chunks are decoded straight from the
+        shard files (:mod:`dstdata.store._shardread`, shard indexes kept per process);
+        whatever that cannot read exactly (a missing shard, an empty chunk, any damage) is
+        read with :meth:`read`, which raises :class:`CorruptStoreError` on damage."""
+        ids = [int(i) for i in indices]
+        for i in ids:
+            self._check_index(i)
+        arr = self.array(array_name)
+        if self.store.location.is_local and self.cache_fs is None:
+            if self._shard_reader is None or self._shard_reader_pid != os.getpid():
+                from dstdata.store._shardread import ShardReader
+
+                root = self.store.location.path("arrays.zarr", self.name)
+                self._shard_reader, self._shard_reader_pid = ShardReader(root), os.getpid()
+            try:
+                out: NDArray[Any] = self._shard_reader.read(array_name, arr, ids)
+                return out
+            except Exception:  # located and reported plane by plane below
+                pass
+        return np.stack([read_plane(self, array_name, i) for i in ids]) if ids else np.empty(
+            (0, *arr.shape[1:]), dtype=arr.dtype)
 
     def read_frame(self, index: int) -> Frame:
         """Frame ``index`` rebuilt as a :class:`Frame`, cropped to its real size."""
