@@ -99,7 +99,7 @@ def _add_validate(sub: argparse._SubParsersAction) -> None:
         "--geometry",
         action="store_true",
         help="also fit the road plane from depth and K: camera height and pitch against "
-        "camera_height_m and the direction of travel (docs/store-format.md)",
+        "camera_height_m and the direction of travel (docs/validation.md)",
     )
     p.add_argument("--json", action="store_true", help="print findings as JSON")
     p.set_defaults(handler=_cmd_validate)
@@ -195,6 +195,11 @@ def _add_ingest(sub: argparse._SubParsersAction) -> None:
         help="which ground truth when the dataset has several (kitti: velodyne | annotated)",
     )
     p.add_argument(
+        "--lidar-compensation", choices=("none", "ego"),
+        help="move each LiDAR return by the ego motion between its capture and the camera "
+        "trigger (kitti raw; default ego there, docs/sources/kitti.md)",
+    )
+    p.add_argument(
         "--workers", type=positive_int, default=1,
         help="decoding processes (default %(default)s)",
     )
@@ -226,6 +231,7 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
         split=args.split,
         split_file=Path(args.split_file) if args.split_file else None,
         depth=args.depth,
+        lidar_compensation=args.lidar_compensation,
     )
     source = open_source(args.dataset, args.root, options)
     store = create_store(args.store)

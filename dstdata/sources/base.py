@@ -17,12 +17,15 @@ class SourceOptions:
     """What the user asked for: ``camera`` (the dataset's own name; None = the adapter's
     default), ``split`` (a named split) or ``split_file`` (a file in the dataset's split
     syntax), ``depth`` (which ground truth when a dataset has several, e.g. KITTI
-    ``velodyne`` or ``annotated``; None = the adapter's default)."""
+    ``velodyne`` or ``annotated``; None = the adapter's default), ``lidar_compensation``
+    (``none`` | ``ego``: move each LiDAR return by the ego motion between its capture time and
+    the camera trigger; None = the adapter's default, ``ego`` for KITTI raw)."""
 
     camera: str | None = None
     split: str | None = None
     split_file: Path | None = None
     depth: str | None = None
+    lidar_compensation: str | None = None
 
 
 @dataclass(frozen=True)

@@ -26,6 +26,13 @@ Geometry, per date, for camera ``x`` (2 or 3):
 * ``world_T_camera = world_T_imu · (camx_T_velo · velo_T_imu)⁻¹`` with ``world_T_imu`` from
   OXTS by pykitti's Mercator method (scale and origin from the drive's first OXTS record);
 * timestamps from ``image_0x/timestamps.txt`` (nanoseconds, truncated to µs, read as UTC);
+* LiDAR motion compensation (``--lidar-compensation ego``, the default): the HDL-64E turns
+  clockwise seen from above over ~100 ms, from backwards (``velodyne_points/timestamps_start``)
+  through forward (``timestamps.txt``, when the cameras fire) to backwards (``timestamps_end``);
+  each return's capture time is interpolated from its azimuth, and the return is moved by the
+  ego motion between that time and the camera trigger (``image_0x/timestamps.txt``): OXTS poses
+  (pykitti's method) interpolated at both times (translation linearly, rotation along the
+  geodesic), through the IMU–Velodyne calibration.  ``none`` projects the raw sweep;
 * camera height 1.65 m (the paper's KITTI value).
 
 Problems that belong to one frame (damaged files, a split line naming a frame that does not
@@ -60,9 +67,9 @@ from dstdata.sources._common import image_size, read_png_uint16, read_rgb, resol
 from dstdata.sources.base import FrameRef, SourceOptions
 from dstdata.types import Frame, Intrinsics, Pose
 
-__all__ = ["CAMERAS", "CAMERA_HEIGHT_M", "DEPTH_SOURCES", "SPLITS", "CameraCalib",
-           "KittiSource", "camera_calib", "read_calib", "read_scan", "velodyne_depth",
-           "world_T_imu"]
+__all__ = ["CAMERAS", "CAMERA_HEIGHT_M", "COMPENSATIONS", "DEPTH_SOURCES", "SPLITS",
+           "CameraCalib", "KittiSource", "camera_calib", "compensate_sweep", "interpolate_poses",
+           "read_calib", "read_scan", "sweep_times_us", "velodyne_depth", "world_T_imu"]
 
 log = logging.getLogger(__name__)
 
@@ -74,6 +81,8 @@ CAMERAS = ("image_02", "image_03")
 SPLITS = ("eigen", "eigen_zhou", "eigen_benchmark")
 #: Ground truth choices for ``--depth``.
 DEPTH_SOURCES = ("velodyne", "annotated")
+#: ``--lidar-compensation`` choices; the first is KITTI raw's default.
+COMPENSATIONS = ("ego", "none")
 
 _CAMERA_ALIASES = {
     "image_02": ("image_02",), "02": ("image_02",), "2": ("image_02",), "l": ("image_02",),
@@ -288,6 +297,130 @@ def world_T_imu(packet: NDArray[np.float64], ref: NDArray[np.float64]) -> NDArra
     return m
 
 
+def sweep_times_us(points: NDArray[np.floating[Any]], start_us: float,
+                   end_us: float) -> NDArray[np.float64]:
+    """Capture time (µs, float) of each ``(N, ≥2)`` Velodyne point from its azimuth.
+
+    The head turns clockwise seen from above (azimuth ``φ = atan2(y, x)`` decreasing), facing
+    backwards (φ = ±180°) at ``start_us`` and ``end_us`` and forward (φ = 0) halfway:
+    ``t = start + (π − φ)/(2π)·(end − start)``.
+
+    >>> sweep_times_us(np.array([[-1.0, 0.0], [0.0, 1.0], [1.0, 0.0], [0.0, -1.0]]), 0, 100)
+    array([ 0., 25., 50., 75.])
+    """
+    phi = np.arctan2(np.asarray(points[:, 1], dtype=np.float64),
+                     np.asarray(points[:, 0], dtype=np.float64))
+    out: NDArray[np.float64] = start_us + (math.pi - phi) / (2 * math.pi) * (end_us - start_us)
+    return out
+
+
+def _log_so3(r: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Rotation vectors (M, 3) of rotation matrices (M, 3, 3) (angles below π)."""
+    cos = np.clip((np.trace(r, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    theta = np.arccos(cos)
+    w = np.stack([r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]], 1)
+    sin = np.sin(theta)
+    scale = np.where(sin > 1e-12, theta / (2.0 * np.where(sin > 1e-12, sin, 1.0)), 0.5)
+    out: NDArray[np.float64] = w * scale[:, None]
+    return out
+
+
+def _exp_so3(w: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Rotation matrices (N, 3, 3) of rotation vectors (N, 3) (Rodrigues)."""
+    theta = np.linalg.norm(w, axis=1)
+    k = w / np.where(theta > 0, theta, 1.0)[:, None]
+    kx = np.zeros((len(w), 3, 3))
+    kx[:, 0, 1], kx[:, 0, 2], kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    kx[:, 1, 0], kx[:, 2, 0], kx[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    s, c = np.sin(theta)[:, None, None], np.cos(theta)[:, None, None]
+    out: NDArray[np.float64] = np.eye(3) + s * kx + (1.0 - c) * (kx @ kx)
+    return out
+
+
+def interpolate_poses(times_us: NDArray[np.float64], poses: NDArray[np.float64],
+                      at_us: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Poses (N, 4, 4) at ``at_us`` (N,) between the ``poses`` (M ≥ 2, 4, 4) recorded at
+    increasing ``times_us`` (M,): translation linear, rotation along the geodesic (constant
+    angular rate) between the two records around each time; extrapolated from the first or
+    last pair outside them.
+
+    >>> a, b = np.eye(4), np.eye(4)
+    >>> b[:3, 3] = [2.0, 0.0, 0.0]
+    >>> interpolate_poses(np.array([0.0, 100.0]), np.stack([a, b]), np.array([25.0, 150.0]))[
+    ...     :, 0, 3].tolist()
+    [0.5, 3.0]
+    """
+    t = np.asarray(times_us, dtype=np.float64)
+    m = np.asarray(poses, dtype=np.float64)
+    q = np.asarray(at_us, dtype=np.float64)
+    if len(t) < 2 or np.any(np.diff(t) <= 0):
+        raise UsageError(f"interpolate_poses: {len(t)} record times, expected ≥ 2 increasing")
+    i = np.clip(np.searchsorted(t, q, side="right") - 1, 0, len(t) - 2)
+    alpha = (q - t[i]) / (t[i + 1] - t[i])
+    rel = np.einsum("mji,mjk->mik", m[:-1, :3, :3], m[1:, :3, :3])  # R_iᵀ·R_{i+1}
+    w = _log_so3(rel)
+    out = np.zeros((len(q), 4, 4))
+    out[:, :3, :3] = m[i, :3, :3] @ _exp_so3(w[i] * alpha[:, None])
+    out[:, :3, 3] = m[i, :3, 3] + alpha[:, None] * (m[i + 1, :3, 3] - m[i, :3, 3])
+    out[:, 3, 3] = 1.0
+    return out
+
+
+def _apply_interpolated(times_us: NDArray[np.float64], poses: NDArray[np.float64],
+                        at_us: NDArray[np.float64], q: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``interpolate_poses(times_us, poses, at_us)[n] · q[n]`` for (N, 3) points, without
+    building N matrices: per record interval, Rodrigues' formula on the vectors."""
+    t, m = np.asarray(times_us, dtype=np.float64), np.asarray(poses, dtype=np.float64)
+    if len(t) < 2 or np.any(np.diff(t) <= 0):
+        raise UsageError(f"interpolate_poses: {len(t)} record times, expected ≥ 2 increasing")
+    i = np.clip(np.searchsorted(t, at_us, side="right") - 1, 0, len(t) - 2)
+    rel = np.einsum("mji,mjk->mik", m[:-1, :3, :3], m[1:, :3, :3])
+    w = _log_so3(rel)
+    out = np.empty_like(q)
+    for j in np.unique(i):
+        sel = np.flatnonzero(i == j)
+        alpha = (at_us[sel] - t[j]) / (t[j + 1] - t[j])
+        v = q[sel]
+        theta = float(np.linalg.norm(w[j]))
+        if theta > 0:
+            k = w[j] / theta
+            ang = alpha * theta
+            c, sn = np.cos(ang)[:, None], np.sin(ang)[:, None]
+            kv = np.einsum("j,nj->n", k, v)
+            kxv = np.stack([k[1] * v[:, 2] - k[2] * v[:, 1], k[2] * v[:, 0] - k[0] * v[:, 2],
+                            k[0] * v[:, 1] - k[1] * v[:, 0]], axis=1)
+            v = v * c + kxv * sn + kv[:, None] * k * (1.0 - c)
+        out[sel] = _rigid_apply(m[j], v) + alpha[:, None] * (m[j + 1, :3, 3] - m[j, :3, 3])
+    return out
+
+
+def compensate_sweep(points: NDArray[np.floating[Any]], point_times_us: NDArray[np.float64],
+                     target_us: float, imu_times_us: NDArray[np.float64],
+                     world_T_imus: NDArray[np.float64],
+                     velo_T_imu: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(N, 3)`` Velodyne points, each measured at its own time, moved to where the LiDAR
+    frame at ``target_us`` sees them (a static world):
+    ``p' = velo_T_imu · world_T_imu(target)⁻¹ · world_T_imu(t_p) · imu_T_velo · p``, with the
+    IMU poses interpolated (:func:`interpolate_poses`) at ``point_times_us`` and ``target_us``.
+    """
+    p = np.asarray(points[:, :3], dtype=np.float64)
+    origin = world_T_imus[0, :3, 3].copy()  # work near the drive: no float cancellation
+    local = np.asarray(world_T_imus, dtype=np.float64).copy()
+    local[:, :3, 3] -= origin
+    at_c = interpolate_poses(imu_times_us, local, np.array([float(target_us)]))[0]
+    imu_T_velo = np.asarray(np.linalg.inv(velo_T_imu), dtype=np.float64)
+    q = _rigid_apply(imu_T_velo, p)
+    w = _apply_interpolated(imu_times_us, local, np.asarray(point_times_us, np.float64), q)
+    c_imu = np.einsum("ji,nj->ni", at_c[:3, :3], w - at_c[:3, 3])  # world → IMU at target
+    return _rigid_apply(velo_T_imu, c_imu)
+
+
+def _rigid_apply(m: NDArray[np.float64], p: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``m`` (4×4) applied to (N, 3) points (einsum: no BLAS thread start-up per call)."""
+    out: NDArray[np.float64] = np.einsum("ij,nj->ni", m[:3, :3], p) + m[:3, 3]
+    return out
+
+
 def _timestamps(path: Path) -> list[int | None]:
     """µs (UTC) per line of a KITTI ``timestamps.txt``; None for a malformed line."""
     out: list[int | None] = []
@@ -363,6 +496,10 @@ class KittiSource:
             self._cameras = _CAMERA_ALIASES[key]
         if o.depth is not None and o.depth not in DEPTH_SOURCES:
             raise UsageError(f"kitti: depth {o.depth!r}, expected one of {DEPTH_SOURCES}")
+        self.compensation = o.lidar_compensation or COMPENSATIONS[0]
+        if self.compensation not in COMPENSATIONS:
+            raise UsageError(f"kitti: lidar_compensation {o.lidar_compensation!r}, expected "
+                             f"one of {COMPENSATIONS}")
         if o.split is not None and o.split not in SPLITS:
             raise UsageError(f"kitti: split {o.split!r}, expected one of {SPLITS} "
                              "(or --split-file FILE)")
@@ -466,9 +603,15 @@ class KittiSource:
                     else f"{pick.folder}/oxts/data/{0:010d}.txt")
         files = [image_rel, depth_rel, oxts_rel]
         files += [f"{date}/calib_{n}.txt" for n in ("cam_to_cam", "velo_to_cam", "imu_to_velo")]
+        compensate = depth == "velodyne" and self.compensation == "ego"
+        if compensate:
+            files += [f"{pick.folder}/velodyne_points/timestamps_start.txt",
+                      f"{pick.folder}/velodyne_points/timestamps_end.txt",
+                      f"{pick.folder}/oxts/timestamps.txt"]
         w, h = self._plan_size(date, pick.camera, image)
         payload = {"date": date, "image": image_rel, "depth": depth, "depth_file": depth_rel,
-                   "oxts": oxts_rel, "oxts_ref": oxts_ref, "error": None}
+                   "oxts": oxts_rel, "oxts_ref": oxts_ref, "error": None,
+                   "compensate": compensate, "folder": pick.folder, "index": pick.index}
         return FrameRef(**base, timestamp_us=int(ts), width=w, height=h,
                         files=tuple(f for f in files if f), payload=payload)
 
@@ -531,8 +674,7 @@ class KittiSource:
         image = read_rgb(self.root / p["image"], frame=name, size=k.size)
         depth: NDArray[np.float32] | None = None
         if p["depth"] == "velodyne":
-            depth = velodyne_depth(read_scan(self.root / p["depth_file"], frame=name),
-                                   calib.cam_T_velo, k)
+            depth = velodyne_depth(self.sweep_points(ref), calib.cam_T_velo, k)
         elif p["depth"] == "annotated":
             raw = read_png_uint16(self.root / p["depth_file"], frame=name, field="depth",
                                   size=k.size)
@@ -548,6 +690,57 @@ class KittiSource:
             depth=depth, depth_kind="none" if depth is None else "lidar", world_T_camera=pose,
             camera_height_m=CAMERA_HEIGHT_M, split=ref.split, source_files=ref.files,
         )
+
+    def sweep_points(self, ref: FrameRef) -> NDArray[Any]:
+        """The Velodyne sweep of a planned frame (depth ``velodyne``): ``(N, ≥3)`` points in the
+        Velodyne frame, moved to the camera trigger when compensating (``ego``), else as stored
+        (``none``)."""
+        p = ref.payload
+        name = f"kitti/{ref.sequence}/{ref.frame_key}"
+        points: NDArray[Any] = read_scan(self.root / p["depth_file"], frame=name)
+        if p.get("compensate"):
+            calib = self._calib(p["date"], ref.camera, name)
+            points = self._compensated(points, ref, calib, name)
+        return points
+
+    def _stamp(self, rel: str, index: int, frame: str, field: str) -> int:
+        """Line ``index`` of the timestamps file ``rel`` (µs), or the error naming it."""
+        path = self.root / rel
+        if not path.is_file():
+            raise MissingFileError(
+                f"{where(path, frame, field)}: timestamps file is missing; LiDAR motion "
+                "compensation needs it (or ingest with --lidar-compensation none)")
+        stamps = self._cached(("stamps", path), lambda: _timestamps(path))
+        ts = stamps[index] if index < len(stamps) else None
+        if ts is None:
+            raise CorruptFileError(f"{where(path, frame, field)}: line {index + 1} is missing "
+                                   "or not 'YYYY-MM-DD HH:MM:SS.f'")
+        return int(ts)
+
+    def _compensated(self, points: NDArray[Any], ref: FrameRef, calib: CameraCalib,
+                     name: str) -> NDArray[np.float64]:
+        """The sweep moved to the camera trigger by the OXTS ego motion (module docstring)."""
+        p = ref.payload
+        folder, i = p["folder"], int(p["index"])
+        velo = f"{folder}/velodyne_points"
+        start = self._stamp(f"{velo}/timestamps_start.txt", i, name, "lidar timestamp_start")
+        end = self._stamp(f"{velo}/timestamps_end.txt", i, name, "lidar timestamp_end")
+        oxts_dir = self.root / folder / "oxts" / "data"
+        n_oxts = len(self._cached(("oxts", oxts_dir), lambda: sorted(oxts_dir.glob("*.txt"))))
+        window = [j for j in range(i - 2, i + 3) if 0 <= j < n_oxts]
+        if len(window) < 2:
+            raise MissingFileError(
+                f"{where(oxts_dir, name, 'oxts')}: {n_oxts} OXTS record(s) around frame {i}; "
+                "LiDAR motion compensation needs two or more (or ingest with "
+                "--lidar-compensation none)")
+        ref_packet = self._oxts_ref(p["oxts_ref"], name)
+        times = np.array([self._stamp(f"{folder}/oxts/timestamps.txt", j, name,
+                                      "oxts timestamp") for j in window], dtype=np.float64)
+        poses = np.stack([world_T_imu(self._oxts_ref(f"{folder}/oxts/data/{j:010d}.txt", name),
+                                      ref_packet) for j in window])
+        velo_T_imu = np.linalg.inv(calib.cam_T_velo) @ calib.cam_T_imu
+        t_points = sweep_times_us(points, start, end)
+        return compensate_sweep(points, t_points, ref.timestamp_us, times, poses, velo_T_imu)
 
     def _oxts_ref(self, rel: str, frame: str) -> NDArray[np.float64]:
         key = ("oxts_ref", rel)
@@ -572,5 +765,6 @@ class KittiSource:
             "split": o.split or (Path(o.split_file).name if o.split_file else ""),
             "camera_height_m": CAMERA_HEIGHT_M,
             "pixel_rounding": "floor(u + 0.5), floor(v + 0.5); closest point wins",
+            "lidar_compensation": self.compensation,
         }
 

@@ -5,7 +5,9 @@ The ego vehicle drives straight along +x in the world's ego lane at constant spe
 the drive's first timestamp is ``world_T_vehicle = translate(start_x + speed·t, lane_y, 0)``.
 Camera ``i`` fires at ``start + round(i·1e6/fps)`` µs, the LiDAR ``lidar.time_offset_us``
 later; the ego and the traffic keep moving in between, so each sensor sees the world at its
-own time.  The world clock is the time since ``start_timestamp_us``.
+own time.  A rotating LiDAR (``LidarSpec.sweep_us > 0``, KITTI's) measures each return from
+the pose of its own instant during the sweep (:meth:`World.scan_sweep`).  The world clock is
+the time since ``start_timestamp_us``.
 """
 
 from __future__ import annotations
@@ -115,6 +117,14 @@ def record_drive(
         return ego_pose((ts_us - start_timestamp_us) / 1e6, start_x_m=start_x_m,
                         speed_mps=speed_mps, lane_y_m=world.ego_lane_y)
 
+    def lidar_poses(t_s: np.ndarray) -> np.ndarray:
+        """``world_T_lidar`` (M, 4, 4) at drive times ``t_s`` (M,) seconds: the ego drives
+        straight at constant speed, so only the translation changes."""
+        out = np.broadcast_to(lidar.vehicle_T_lidar.matrix, (len(t_s), 4, 4)).copy()
+        out[:, 0, 3] += start_x_m + speed_mps * np.asarray(t_s, dtype=np.float64)
+        out[:, 1, 3] += world.ego_lane_y
+        return out
+
     moving = world.moving_flags()
     frames: list[RecordedFrame] = []
     for i, ts in enumerate(frame_timestamps_us(n_frames, fps, start_timestamp_us)):
@@ -128,12 +138,23 @@ def record_drive(
             image, depth, semantic, instance = world.render(cam, w_T_c, t_cam)
             renders[cam.name] = CameraRender(cam.name, ts, w_T_c, image, depth, semantic, instance)
         w_T_l = wv_lidar @ lidar.vehicle_T_lidar
-        pts, ring = world.scan(lidar, w_T_l, (ts_lidar - start_timestamp_us) / 1e6,
-                               rng_seed=int(np.random.SeedSequence([seed, i]).generate_state(1)[0]))
+        t_lidar = (ts_lidar - start_timestamp_us) / 1e6
+        lidar_seed = int(np.random.SeedSequence([seed, i]).generate_state(1)[0])
+        if lidar.sweep_us > 0:  # rotating: every return from the ego pose of its own time
+            pts, ring, t_pts, p_world = world.scan_sweep(
+                lidar, lidar_poses, t_lidar, rng_seed=lidar_seed)
+            half = lidar.sweep_us // 2
+            scan = LidarScan(ts_lidar, w_T_l, pts, ring, start_us=ts_lidar - half,
+                             end_us=ts_lidar - half + lidar.sweep_us,
+                             point_time_us=start_timestamp_us + t_pts * 1e6,
+                             points_world=p_world)
+        else:
+            pts, ring = world.scan(lidar, w_T_l, t_lidar, rng_seed=lidar_seed)
+            scan = LidarScan(ts_lidar, w_T_l, pts, ring)
         frames.append(RecordedFrame(
             index=i,
             cameras=renders,
-            lidar=LidarScan(ts_lidar, w_T_l, pts, ring),
+            lidar=scan,
             world_T_vehicle_camera_time=wv_cam,
             world_T_vehicle_lidar_time=wv_lidar,
             moving=dict(moving),

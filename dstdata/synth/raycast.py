@@ -174,6 +174,10 @@ class _AngularCuller:
         return sel[(el >= el_lo) & (el <= el_hi)]
 
 
+#: Largest spread (metres) of per-ray origins still culled as if from their mean.
+_CULL_SPREAD_M = 5.0
+
+
 def _box_dist2(o: F64, lo: F64, hi: F64) -> float:
     c = np.clip(o, lo, hi)
     return float(((c - o) ** 2).sum())
@@ -295,15 +299,26 @@ def cast(
     if scene.ground:
         _ground(acc, oc[2], dc[2])
 
-    culler = _AngularCuller(d) if common is not None and n > 4096 else None
+    # Culling from one origin; rays from origins within cull_r of cull_o (a LiDAR moving during
+    # its sweep) are culled against each primitive grown by cull_r, which keeps every ray that
+    # can hit it (its hit p seen from cull_o lies at p − δ, inside the grown box).
+    cull_o, cull_r = common, 0.0
+    if common is None and n > 4096:
+        mean = o_all.mean(axis=0)
+        spread = float(np.sqrt(((o_all - mean) ** 2).sum(axis=1).max()))
+        if spread <= _CULL_SPREAD_M:
+            cull_o, cull_r = mean, spread
+    culler = _AngularCuller(d) if cull_o is not None and n > 4096 else None
     lim2 = max_distance**2
 
     def rays_for(lo: F64, hi: F64) -> NDArray[np.int64] | None:
-        if common is not None:
-            if _box_dist2(common, lo, hi) > lim2:
+        if cull_o is not None:
+            if cull_r:
+                lo, hi = lo - cull_r, hi + cull_r
+            if _box_dist2(cull_o, lo, hi) > lim2:
                 return None
             if culler is not None:
-                return culler.candidates(common, lo, hi)
+                return culler.candidates(cull_o, lo, hi)
         return None if n == 0 else np.arange(n)
 
     def run(i: int, idx: NDArray[np.int64], kind: int, cyl: F64 | None,

@@ -42,7 +42,12 @@ class CameraSpec:
 class LidarSpec:
     """A multi-beam spinning LiDAR: mounting, beam elevations (degrees, up positive),
     azimuth step (degrees), range limits (metres), and how long after the camera exposure of
-    the same sample it fires (``time_offset_us``; DDAD's LiDAR fires ~90 ms after its cameras)."""
+    the same sample it fires (``time_offset_us``; DDAD's LiDAR fires ~90 ms after its cameras).
+
+    ``sweep_us``: 0 takes the whole sweep at one instant; > 0 is a rotating sweep of that
+    duration (KITTI's HDL-64E: 100 ms) that turns clockwise seen from above, starts and ends
+    facing backwards and faces forward (+x) at the scan's timestamp, each return measured
+    from the ego pose at its own time."""
 
     vehicle_T_lidar: Pose
     elevations_deg: tuple[float, ...]
@@ -50,6 +55,7 @@ class LidarSpec:
     min_range_m: float
     max_range_m: float
     time_offset_us: int = 0
+    sweep_us: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,13 +80,29 @@ class CameraRender:
 @dataclass(frozen=True, eq=False)
 class LidarScan:
     """One LiDAR sweep: ``points`` (N, 4) float32 ``x, y, z, intensity`` in the LiDAR frame,
-    ``ring`` (N,) uint8 beam index, pose ``world_T_lidar`` at ``timestamp_us`` (the whole sweep
-    is taken at one instant — no rolling shutter)."""
+    ``ring`` (N,) uint8 beam index, pose ``world_T_lidar`` at ``timestamp_us``.
+
+    An instantaneous sweep (``LidarSpec.sweep_us == 0``) is taken at ``timestamp_us``; a
+    rotating one from ``start_us`` to ``end_us`` (facing forward at ``timestamp_us``), each point
+    in the LiDAR frame *at its own capture time* (``point_time_us`` (N,) float64), as a real
+    scanner reports it, and ``points_world`` (N, 3) float64 the exact world position of each
+    return.  Instantaneous sweeps leave these None (start = end = ``timestamp_us``)."""
 
     timestamp_us: int
     world_T_lidar: Pose
     points: NDArray[np.float32]
     ring: NDArray[np.uint8]
+    start_us: int | None = None
+    end_us: int | None = None
+    point_time_us: NDArray[np.float64] | None = None
+    points_world: NDArray[np.float64] | None = None
+
+    def world_points(self) -> NDArray[np.float64]:
+        """(N, 3) world positions of the returns: exact for a rotating sweep, else the points
+        through ``world_T_lidar``."""
+        if self.points_world is not None:
+            return self.points_world
+        return self.world_T_lidar.apply(self.points[:, :3].astype(np.float64))
 
 
 @dataclass(frozen=True, eq=False)

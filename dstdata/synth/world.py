@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -432,6 +433,59 @@ class World:
         beam index (position in ``elevations_deg``).  Points are ordered by ring, then azimuth.
         ``rng_seed`` seeds only the intensity texture noise.
         """
+        dl, ring = self._beams(lidar)
+        dw = dl @ world_T_lidar.rotation.T
+        hits = self.raycast(world_T_lidar.translation.copy(), dw, t_s,
+                            max_distance=lidar.max_range_m)
+        out, ring_kept, _ = self._returns(lidar, dl, ring, hits.distance, hits.semantic,
+                                          hits.point_world, rng_seed)
+        return out, ring_kept
+
+    def scan_sweep(
+        self,
+        lidar: LidarSpec,
+        world_T_lidar_at: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+        t_s: float,
+        *,
+        rng_seed: int,
+        groups: int = 8,
+    ) -> tuple[NDArray[np.float32], NDArray[np.uint8], NDArray[np.float64], NDArray[np.float64]]:
+        """A rotating sweep of ``lidar.sweep_us`` facing forward (+x) at ``t_s``.
+
+        The head turns clockwise seen from above, from backwards (azimuth ±180°) through
+        forward (0°) to backwards: the ray at azimuth ``φ = atan2(y, x)`` fires at
+        ``t_s + ((π − φ)/2π − ½)·sweep``, from the LiDAR pose of that instant
+        (``world_T_lidar_at(times (M,)) → (M, 4, 4)``), into the world as it is then (traffic
+        at the mid time of its ``groups``-th of the turn).  Returns ``points`` (N, 4) in the
+        LiDAR frame *at each point's own time*, ``ring`` (N,), ``time_s`` (N,) capture times
+        and ``points_world`` (N, 3) exact world positions; same beams, order and intensity
+        model as :meth:`scan`.
+        """
+        sweep = lidar.sweep_us / 1e6
+        dl, ring = self._beams(lidar)
+        frac = (math.pi - np.arctan2(dl[:, 1], dl[:, 0])) / (2 * math.pi)
+        t_ray = t_s + (frac - 0.5) * sweep
+        n = len(dl)
+        dist = np.full(n, np.inf)
+        sem = np.zeros(n, dtype=np.uint8)
+        pw = np.zeros((n, 3))
+        group = np.minimum((frac * groups).astype(np.intp), groups - 1)
+        for g in range(groups):
+            idx = np.flatnonzero(group == g)
+            if not len(idx):
+                continue
+            poses = world_T_lidar_at(t_ray[idx])
+            origins = np.ascontiguousarray(poses[:, :3, 3])
+            dw = np.einsum("nij,nj->ni", poses[:, :3, :3], dl[idx])
+            t_mid = t_s + ((g + 0.5) / groups - 0.5) * sweep
+            hits = self.raycast(origins, dw, t_mid, max_distance=lidar.max_range_m)
+            dist[idx], sem[idx], pw[idx] = hits.distance, hits.semantic, hits.point_world
+        out, ring_kept, keep = self._returns(lidar, dl, ring, dist, sem, pw, rng_seed)
+        return out, ring_kept, t_ray[keep], pw[keep]
+
+    @staticmethod
+    def _beams(lidar: LidarSpec) -> tuple[NDArray[np.float64], NDArray[np.uint8]]:
+        """Unit ray directions (N, 3) in the LiDAR frame, by ring then azimuth, and rings."""
         n_el = len(lidar.elevations_deg)
         if not 0 < n_el <= 256:
             raise InvalidValueError(f"LiDAR has {n_el} beams, expected 1 to 256")
@@ -448,19 +502,29 @@ class World:
         dl = np.stack([np.cos(ee) * np.cos(aa), np.cos(ee) * np.sin(aa), np.sin(ee)],
                       axis=-1).reshape(-1, 3)
         ring = np.repeat(np.arange(n_el, dtype=np.uint8), n_az)
-        dw = dl @ world_T_lidar.rotation.T
-        hits = self.raycast(world_T_lidar.translation.copy(), dw, t_s,
-                            max_distance=lidar.max_range_m)
-        keep = np.isfinite(hits.distance) & (hits.distance >= lidar.min_range_m)
-        dist = hits.distance[keep]
+        return dl, ring
+
+    def _returns(
+        self,
+        lidar: LidarSpec,
+        dl: NDArray[np.float64],
+        ring: NDArray[np.uint8],
+        distance: NDArray[np.float64],
+        semantic: NDArray[np.uint8],
+        point_world: NDArray[np.float64],
+        rng_seed: int,
+    ) -> tuple[NDArray[np.float32], NDArray[np.uint8], NDArray[np.bool_]]:
+        """Points (N, 4) and rings of the rays that returned in range, and the ray mask."""
+        keep = np.isfinite(distance) & (distance >= lidar.min_range_m)
+        dist = distance[keep]
         pts = dl[keep] * dist[:, None]
-        sem = hits.semantic[keep]
+        sem = semantic[keep]
         lut = np.zeros(256, dtype=np.float32)
         for k_, v in _LIDAR_INTENSITY.items():
             lut[k_] = v
         inten = lut[sem]
         if self.road is not None:
-            p = hits.point_world[keep]
+            p = point_world[keep]
             paint = self.lane_paint(p[:, 0], p[:, 1], np.zeros(len(p)))
             inten = np.where(sem == ROAD, inten + 0.6 * paint, inten)
         rng = np.random.default_rng(rng_seed)
@@ -468,8 +532,7 @@ class World:
         out = np.empty((pts.shape[0], 4), dtype=np.float32)
         out[:, :3] = pts
         out[:, 3] = inten
-        return out, ring[keep]
-
+        return out, ring[keep], keep
 
 
 # ---------------------------------------------------------------------- street layout

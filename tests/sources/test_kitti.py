@@ -233,9 +233,15 @@ def independent_depth(root: Path, date: str, drive: str, i: int, camera: str) ->
 
 @pytest.mark.parametrize("camera", ["image_02", "image_03"])
 def test_velodyne_depth_equals_an_independent_projection(tree: Tree, camera: str) -> None:
+    """The raw sweep (``--lidar-compensation none``) projects exactly as monodepth2 does; the
+    compensated one (the default) is the writer's own single-sweep map, which it builds from
+    the exact world position of each return, as KITTI builds velodyne_raw from compensated
+    sweeps."""
     for drive, date, n in ((TEST, A, N_A), (OTHER, B, N_B)):
-        s = src(tree.root, camera=camera, depth="velodyne")
-        for ref in (r for r in s.plan() if r.sequence == drive):
+        s = src(tree.root, camera=camera, depth="velodyne", lidar_compensation="none")
+        ego = src(tree.root, camera=camera, depth="velodyne")
+        for ref, ref_ego in ((r, e) for r, e in zip(s.plan(), ego.plan(), strict=True)
+                             if r.sequence == drive):
             i = int(ref.frame_key)
             depth = s.load(ref).depth
             expect = independent_depth(tree.root, date, drive, i, camera)
@@ -245,8 +251,11 @@ def test_velodyne_depth_equals_an_independent_projection(tree: Tree, camera: str
             bench = "val" if drive == TEST else "train"
             raw = cv2.imread(str(tree.root / bench / drive / "proj_depth" / "velodyne_raw" /
                                  camera / f"{i:010d}.png"), cv2.IMREAD_UNCHANGED)
-            assert np.array_equal(raw > 0, depth > 0)
-            assert np.abs(raw / 256.0 - depth).max() <= 1 / 512 + 1e-4
+            comp = ego.load(ref_ego).depth
+            assert comp is not None
+            assert np.array_equal(raw > 0, comp > 0)
+            assert np.abs(raw / 256.0 - comp).max() <= 1 / 512 + 1e-4
+            assert not np.array_equal(comp, depth)  # the sweep rotated while the ego moved
         assert n > 0
 
 
@@ -262,10 +271,10 @@ def test_ingested_depth_is_the_worlds_depth_where_the_lidar_hit(tree: Tree, stor
         frame, rec_cam = tree.recs[TEST].frames[i], tree.recs[TEST].camera(cam)
         k = rec_cam.intrinsics
         depth = d.read("depth", row["index"])[: k.height, : k.width]
-        # the same points through the Recording's own exact poses
+        # the same returns, from their exact world positions (the sweep rotates while the ego
+        # moves; ingest compensates by default) into the camera at its trigger time
         w_T_c = frame.cameras[cam].world_T_camera
-        pts = (w_T_c.inverse() @ frame.lidar.world_T_lidar).apply(
-            frame.lidar.points[:, :3].astype(np.float64))
+        pts = w_T_c.inverse().apply(frame.lidar.world_points())
         pts = pts[pts[:, 2] > 1e-3]
         u, v = k.fx * pts[:, 0] / pts[:, 2] + k.cx, k.fy * pts[:, 1] / pts[:, 2] + k.cy
         col, rr = np.floor(u + 0.5).astype(int), np.floor(v + 0.5).astype(int)
@@ -283,7 +292,10 @@ def test_ingested_depth_is_the_worlds_depth_where_the_lidar_hit(tree: Tree, stor
         t_s = (frame.cameras[cam].timestamp_us - tree.recs[TEST].start_timestamp_us) / 1e6
         hit = tree.worlds[TEST].raycast(w_T_c.translation, ray_w, t_s)
         z_hit = hit.distance / np.linalg.norm(ray_w, axis=1)
-        assert np.all(z_hit <= z_stored + 1e-3)  # nothing is stored behind a surface
+        # nothing is stored behind a surface, but for a return on a moving car: the sweep
+        # measured it up to ~11 ms (inside the view) from the trigger, and ego-motion
+        # compensation cannot move what moved by itself (measured: 1 of ~4.4k in one frame)
+        assert int((z_hit > z_stored + 1e-3).sum()) <= max(2, len(z_hit) // 1000)
         checked += len(z_hit)
         matched += int((np.abs(z_hit - z_stored) < 1e-3).sum())
     assert checked > 2000

@@ -391,7 +391,9 @@ def test_world_end_to_end_read_back_with_pykitti(tmp_path: Path) -> None:
     preset = kitti.rig(size=(310, 94))
     rec = record_drive(
         world, name="e2e", seed=5, cameras=preset.cameras,
-        lidar=dataclasses.replace(preset.lidar, azimuth_step_deg=0.72), n_frames=3,
+        # an instantaneous sweep: the raw scans, read back by pykitti, lie on the world as it is
+        # at the frame time (rotating sweeps: tests/sources/test_kitti_compensation.py)
+        lidar=dataclasses.replace(preset.lidar, azimuth_step_deg=0.72, sweep_us=0), n_frames=3,
         fps=preset.fps, speed_mps=preset.speed_mps, camera_height_m=preset.camera_height_m,
         start_timestamp_us=START_US, start_x_m=60.0,
     )

@@ -42,7 +42,14 @@ and angular rates are finite differences of the poses.
 pixels hit by the LiDAR sweeps of this frame and its ±5 neighbours (each projected with the
 exact poses of its own instant) take the renderer's *exact* z-depth at that pixel, so the
 map is denser than one sweep (as the real accumulated maps are) and exact even on moving
-objects.  ``velodyne_raw`` is the single sweep projected with a z-buffer (nearest wins).  Both
+objects.  ``velodyne_raw`` is the single sweep projected with a z-buffer (nearest wins).
+
+**Rotating sweeps.**  The rig's HDL-64E turns once in 100 ms (``LidarSpec.sweep_us``),
+clockwise seen from above, facing backwards at ``timestamps_start.txt``/``timestamps_end.txt``
+and forward at ``timestamps.txt`` (= the camera trigger); each return is measured from the ego
+pose of its own instant and stored in the LiDAR frame of that instant, as the real ``.bin``
+files are.  Both depth maps are built from the returns' exact world positions (KITTI builds
+them from ego-motion-compensated sweeps).  Both
 use the points in front of the Velodyne (x > 0, monodepth2's filter) rounded to the nearest
 pixel centre, with camera z > 0.1 m.  As
 in the benchmark, maps skip the first and last 5 frames of a drive — except for drives shorter
@@ -150,6 +157,8 @@ _HDL64_ELEVATIONS = tuple(
     round(float(e), 4)
     for e in np.concatenate([np.linspace(2.0, -8.33, 32), np.linspace(-8.83, -24.33, 32)])
 )
+#: One HDL-64E turn at 10 Hz: returns are measured over 100 ms (the ego moves ~1 m meanwhile).
+_SWEEP_US = 100_000
 _HDL64_AZIMUTH_STEP_DEG = 0.18  # ≈ 2000 columns → ~120k points a sweep at 10 Hz, like KITTI
 
 # Reference point of the oxts ENU frame (the world origin's first pose lands here).
@@ -246,6 +255,7 @@ def rig(
         min_range_m=2.0,
         max_range_m=120.0,
         time_offset_us=0,
+        sweep_us=_SWEEP_US,
     )
     return RigPreset(
         cameras=tuple(cams), lidar=lidar, fps=_FPS, speed_mps=_SPEED_MPS, camera_height_m=height
@@ -552,10 +562,15 @@ def _write_drive(rec: Recording, drive_dir: Path, bench_dir: Path, files: list[P
             rgb = frame.cameras[cam.name].image
             _write_png(drive_dir / cam.name / "data" / f"{i:010d}.png", rgb[:, :, ::-1], files)
     velo = drive_dir / "velodyne_points"
-    lidar_stamps = "".join(timestamp_str(f.lidar.timestamp_us) + "\n" for f in rec.frames)
-    # sweeps are instantaneous: start = end = the sweep time
-    for name in ("timestamps.txt", "timestamps_start.txt", "timestamps_end.txt"):
-        _write_text(velo / name, lidar_stamps, files)
+    # timestamps.txt: the scanner faces forward (the cameras fire); start/end: it faces
+    # backwards (a rotating sweep), or all three equal for an instantaneous one
+    for name, stamp in (
+        ("timestamps.txt", lambda s: s.timestamp_us),
+        ("timestamps_start.txt", lambda s: s.timestamp_us if s.start_us is None else s.start_us),
+        ("timestamps_end.txt", lambda s: s.timestamp_us if s.end_us is None else s.end_us),
+    ):
+        text = "".join(timestamp_str(stamp(f.lidar)) + "\n" for f in rec.frames)
+        _write_text(velo / name, text, files)
     world_points = []
     for i, frame in enumerate(rec.frames):
         pts = np.ascontiguousarray(frame.lidar.points, dtype=np.float32).reshape(-1, 4)
@@ -563,8 +578,10 @@ def _write_drive(rec: Recording, drive_dir: Path, bench_dir: Path, files: list[P
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(pts.tobytes())
         files.append(path)
-        front = pts[pts[:, 0] > 0, :3].T.astype(np.float64)  # Velodyne x > 0, as monodepth2
-        world_points.append(_transform(frame.lidar.world_T_lidar.matrix, front))
+        # Velodyne x > 0, as monodepth2; the exact world position of each return, which is
+        # what KITTI's proj_depth maps are made of (ego-motion-compensated sweeps)
+        front = pts[:, 0] > 0
+        world_points.append(np.ascontiguousarray(frame.lidar.world_points()[front].T))
     oxts = drive_dir / "oxts"
     _write_text(oxts / "dataformat.txt", _DATAFORMAT, files)
     oxts_stamps = "".join(timestamp_str(_cam_time(f, "image_02")) + "\n" for f in rec.frames)
