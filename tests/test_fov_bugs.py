@@ -216,6 +216,7 @@ def test_nearest_planes_and_valid_at_the_exact_image_edges() -> None:
     want_valid = np.zeros((8, 12), dtype=np.uint8)
     want_valid[np.ix_(rows, cols)] = 1
     np.testing.assert_array_equal(adj.valid, want_valid)
+    assert adj.valid.dtype == np.uint8  # (H, W) uint8, as documented
     np.testing.assert_array_equal(adj.frame.extra["valid"], want_valid)
     assert adj.frame.extra["note"] == 1
     # nearest source pixel: floor(x − 2.5 + 0.5) = x − 2, the right/bottom edge clipped in

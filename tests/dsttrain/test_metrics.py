@@ -223,3 +223,80 @@ def test_crops_match_the_published_fractions_at_every_size(crop: str) -> None:
 def test_eigen_crop_at_the_common_size() -> None:
     rows, cols = eigen_crop(375, 1242)
     assert (rows.start, rows.stop, cols.start, cols.stop) == (124, 342, 44, 1197)
+
+
+# -- found by the mutation check (bench/run_mutation.py metrics; docs/testing.md) ------------
+
+
+def _pair(seed: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    r = np.random.default_rng(seed)
+    gt = r.uniform(1, 70, (20, 30))
+    return gt * r.uniform(0.8, 1.25, gt.shape), gt
+
+
+def test_valid_gt_is_strictly_between_min_depth_and_cap() -> None:
+    pred, gt = _pair()
+    ref = evaluate_depth([pred], [gt], min_depth=1e-3, cap=80.0)
+    # GT exactly at min_depth or at cap is not valid: adding such pixels changes nothing
+    gt2, pred2 = gt.copy(), pred.copy()
+    gt2[0, :5], gt2[1, :5] = 1e-3, 80.0
+    pred2[0, :5] = pred2[1, :5] = 1000.0  # would be huge errors if counted
+    m = evaluate_depth([pred2], [gt2], min_depth=1e-3, cap=80.0)
+    assert m.n_pixels == ref.n_pixels - 10
+    keep = np.ones(gt.shape, dtype=bool)
+    keep[0, :5] = keep[1, :5] = False
+    clipped = np.clip(pred, 1e-3, 80.0)  # predictions are clipped to [min_depth, cap]
+    assert m.abs_rel == pytest.approx(float(np.mean(np.abs(gt - clipped)[keep] / gt[keep])),
+                                      rel=1e-12)
+
+
+def test_float32_inputs_are_evaluated_in_float64() -> None:
+    pred, gt = _pair()
+    p32, g32 = pred.astype(np.float32), gt.astype(np.float32)
+    m32 = evaluate_depth([p32], [g32])
+    m64 = evaluate_depth([p32.astype(np.float64)], [g32.astype(np.float64)])
+    assert m32.to_dict() == m64.to_dict()
+
+
+def test_a_single_array_is_one_image() -> None:
+    pred, gt = _pair()
+    assert evaluate_depth(pred, gt) == evaluate_depth([pred], [gt])
+    assert evaluate_depth(pred, gt).n_images == 1
+
+
+def test_depth_range_bounds() -> None:
+    pred, gt = _pair()
+    assert evaluate_depth([pred], [gt], min_depth=0.0).n_pixels == gt.size  # 0 is allowed
+    for lo, hi in ((5.0, 5.0), (-1.0, 80.0), (1e-3, math.inf)):
+        with pytest.raises(InvalidValueError,
+                           match=rf"need 0 <= min_depth < cap < inf, got {lo}, {hi}"):
+            evaluate_depth([pred], [gt], min_depth=lo, cap=hi)
+
+
+def test_errors_name_the_image_and_what_is_wrong() -> None:
+    pred, gt = _pair()
+    with pytest.raises(ShapeError, match=r"image 1: .*resize the prediction to the GT size") as e:
+        evaluate_depth([pred, pred[:, :10]], [gt, gt])
+    assert (e.value.actual, e.value.expected) == ((20, 10), (20, 30))
+    bad = pred.copy()
+    bad[3, 3] = np.nan
+    with pytest.raises(InvalidValueError,
+                       match=r"image 1: 1 non-finite prediction\(s\) at valid GT pixels"):
+        evaluate_depth([pred, bad], [gt, gt])
+    with pytest.raises(InvalidValueError,
+                       match=r"image 0: median prediction 0\.0 is not positive; median scaling"):
+        evaluate_depth([np.zeros_like(pred)], [gt], median_scaling=True)
+
+
+def test_empty_image_is_logged_and_to_dict_is_json(caplog: pytest.LogCaptureFixture) -> None:
+    import json
+    import logging
+
+    pred, gt = _pair()
+    with caplog.at_level(logging.INFO, logger="dsttrain.metrics"):
+        m = evaluate_depth([pred, pred], [np.zeros_like(gt), gt])
+    assert "image 0 has no valid GT pixel: left out of the averages" in caplog.text
+    d = m.to_dict()
+    assert d["skipped_images"] == [0] and isinstance(d["skipped_images"], list)
+    assert json.loads(json.dumps(d)) == d
+    assert d["abs_rel"] == m.abs_rel and d["n_images"] == 2
