@@ -45,6 +45,7 @@ def run_demo(
     raw = out.parent / f"{out.name}-raw"
     if overwrite and raw.exists():
         shutil.rmtree(raw)
+    store = create_store(out, overwrite=overwrite)  # first: a bad --out fails before rendering
     layouts = {
         "kitti": SynthConfig(frames=frames, sequences=2, seed=seed, size=(621, 188)),
         "ddad": SynthConfig(frames=frames, seed=seed + 1, size=CANVAS_SIZE),
@@ -52,7 +53,6 @@ def run_demo(
     for fmt, config in layouts.items():
         if not (raw / fmt).exists():  # a rerun reuses what it wrote, like a real dataset
             synthesize(fmt, raw / fmt, config, progress=progress)
-    store = create_store(out, overwrite=overwrite)
     # Velodyne depth on every frame (the annotated maps skip 5 frames at each end of a drive)
     kitti = open_source("kitti", raw / "kitti", SourceOptions(depth="velodyne"))
     ingest(kitti, store, "kitti", shard_frames=8)

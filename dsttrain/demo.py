@@ -22,6 +22,7 @@ import shutil
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from dstdata.errors import UsageError
 from dstdata.ingest import ingest
 from dstdata.sources import open_source
 from dstdata.store import create_store
@@ -134,12 +135,20 @@ def run_demo(out: str | Path, *, steps: int | None = None, overwrite: bool = Fal
     from dsttrain.pipeline import load_config, run_pipeline
 
     root = Path(out)
+    if steps is not None and steps < 1:
+        raise UsageError(f"steps={steps} (--steps): expected an integer >= 1 (None: the demo's)")
+    if root.exists() and not root.is_dir():
+        raise UsageError(f"--out {root}: is a file; expected a folder (absent or a demo's)")
     if overwrite and root.exists():
         shutil.rmtree(root)
-    root.mkdir(parents=True, exist_ok=True)
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # a file on the path, no permission
+        raise UsageError(f"--out {root}: cannot create the folder ({exc})") from exc
     store = write_demo_store(root, frames=frames, seed=seed)
     config_path = root / "demo.toml"
-    config_path.write_text(demo_config(store, steps=steps or DEFAULT_STEPS, device=device))
+    config_path.write_text(demo_config(store, steps=DEFAULT_STEPS if steps is None else steps,
+                                       device=device))
     run = root / "run"
     run_pipeline(load_config(config_path), str(run))
     from dsttrain.pipeline.report import table1_rows

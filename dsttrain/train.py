@@ -407,6 +407,9 @@ def _prepare_run(config: TrainConfig, resume: bool, info: DistInfo) -> TrainConf
     elif has_run:
         raise UsageError(f"{run} already holds a run; pass --resume to continue it or choose "
                          "another --out")
+    store = open_store(config.store)  # a wrong store or domain fails before RUN is written
+    for name in config.domains:
+        store.domain(name)
     if info.main:
         config.save(run)
     return config
