@@ -109,9 +109,12 @@ def connect(scheduler: str | SchedulerSpec | Any) -> Iterator[Any]:
         return
     spec = scheduler if isinstance(scheduler, SchedulerSpec) else parse_scheduler(scheduler)
     if spec.is_local:
+        # Dask's own INFO lines (cluster start and close) only with -v
+        quiet = max(logging.WARNING, logging.getLogger().getEffectiveLevel())
+        logging.getLogger("distributed").setLevel(quiet)
         cluster = distributed.LocalCluster(
             n_workers=spec.workers, threads_per_worker=1, processes=True,
-            dashboard_address=None, silence_logs=logging.WARNING,
+            dashboard_address=None, silence_logs=quiet,
         )
         try:
             client = distributed.Client(cluster)

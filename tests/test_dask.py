@@ -131,6 +131,61 @@ def test_killed_driver_resumes_on_rerun(tmp_path: Path, cluster: Any) -> None:
     assert_same_store(tmp_path / "ref", tmp_path / "dask")
 
 
+def _set_worker_env(env: dict[str, str]) -> None:
+    """On a worker: the S3 endpoint and credentials, as a deployment sets them."""
+    import s3fs
+
+    os.environ.update(env)
+    s3fs.S3FileSystem.clear_instance_cache()
+
+
+def _drop_s3_instances() -> None:
+    """Forget the cached s3fs instances, closing the sessions of the asynchronous ones Zarr
+    made in its event loop (s3fs closes only the synchronous ones itself)."""
+    import s3fs
+    from zarr.core.sync import sync
+
+    for fs in list(s3fs.S3FileSystem._cache.values()):
+        creator = getattr(fs, "_s3creator", None)
+        if fs.asynchronous and creator is not None:
+            sync(creator.__aexit__(None, None, None))
+            fs._s3 = fs._s3creator = None
+    s3fs.S3FileSystem.clear_instance_cache()
+
+
+def test_cluster_run_into_an_s3_store(tmp_path: Path, cluster: Any,
+                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """Workers write the shards into S3 (moto's server), the driver commits: the driver
+    must see the workers' shards (no stale listing) and the content equals a local run.
+    (Adjust on S3 is in tests/store/test_s3.py, adjust on Dask above.)"""
+    moto_server = pytest.importorskip("moto.server")
+    boto3 = pytest.importorskip("boto3")
+    pytest.importorskip("s3fs")
+    server = moto_server.ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
+    server.start()
+    try:
+        host, port = server.get_host_and_port()
+        env = {"AWS_ACCESS_KEY_ID": "test", "AWS_SECRET_ACCESS_KEY": "test",
+               "AWS_DEFAULT_REGION": "us-east-1", "AWS_ENDPOINT_URL": f"http://{host}:{port}"}
+        for k, v in env.items():
+            monkeypatch.setenv(k, v)
+        _drop_s3_instances()
+        with distributed.Client(cluster.scheduler_address) as client:
+            client.run(_set_worker_env, env)
+        boto3.client("s3", endpoint_url=env["AWS_ENDPOINT_URL"]).create_bucket(Bucket="dst-dask")
+        src, url = FakeSource(6, fail=frozenset({1})), "s3://dst-dask/store"
+        for target, sched in ((str(tmp_path / "ref"), None), (url, cluster.scheduler_address)):
+            ingest(src, create_store(target), "fake", shard_frames=3, on_error="skip",
+                   scheduler=sched)  # round 2 rewrites shard 0 densely, the driver commits
+        ref, s3 = open_store(tmp_path / "ref").domain("fake"), open_store(url).domain("fake")
+        assert s3.entry["table_sha256"] == ref.entry["table_sha256"]
+        assert s3.report() == ref.report()
+        assert validate_store(url, deep=True) == []
+    finally:
+        _drop_s3_instances()
+        server.stop()
+
+
 def test_scheduler_flag_and_errors(tmp_path: Path) -> None:
     assert parse_scheduler("local").workers == (os.cpu_count() or 1)
     assert parse_scheduler("local:2").workers == 2
@@ -145,4 +200,3 @@ def test_scheduler_flag_and_errors(tmp_path: Path) -> None:
         list(map_tasks("tcp://127.0.0.1:9", abs, [1]))
     with pytest.raises(UsageError, match="not both"):
         ingest(FakeSource(4), create_store(tmp_path / "s"), "f", workers=2, scheduler="local:1")
-    assert open_store is not None

@@ -52,8 +52,16 @@ class StoreLocation:
         proto = self.fs.protocol[0] if isinstance(self.fs.protocol, tuple) else self.fs.protocol
         return f"{proto}://{self.path('arrays.zarr').lstrip('/')}"
 
+    def _fresh(self, path: str) -> str:
+        """``path``, after dropping the filesystem's cached listings of it and its parents:
+        other processes (a Dask worker, the single-host pool) write shards and markers, and
+        s3fs would otherwise answer ``exists``/``ls`` from a listing made before them."""
+        if not self.is_local:
+            self.fs.invalidate_cache(path)
+        return path
+
     def exists(self, *parts: str) -> bool:
-        return bool(self.fs.exists(self.path(*parts)))
+        return bool(self.fs.exists(self._fresh(self.path(*parts))))
 
     def read_bytes(self, *parts: str) -> bytes:
         data: bytes = self.fs.cat_file(self.path(*parts))
@@ -84,7 +92,7 @@ class StoreLocation:
             raise
 
     def listdir(self, *parts: str) -> list[str]:
-        p = self.path(*parts)
+        p = self._fresh(self.path(*parts))
         if not self.fs.exists(p):
             return []
         return sorted(x.rstrip("/").rsplit("/", 1)[-1] for x in self.fs.ls(p, detail=False))

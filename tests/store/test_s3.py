@@ -106,6 +106,23 @@ def test_ingest_adjust_validate_read_on_s3(s3_url: str, tmp_path: Path,
     assert fa.name == fb.name == "fake/seq1/0000000006"
 
 
+def test_listings_see_files_written_by_other_processes(s3_url: str) -> None:
+    """s3fs caches directory listings per instance; a shard written by another process (a
+    Dask worker) must still be seen by the driver's ``listdir``/``exists`` before it
+    commits."""
+    from dstdata.store._fs import StoreLocation
+
+    loc = StoreLocation.parse(s3_url)
+    shards = ("staging", "d", "shards")
+    loc.write_atomic(b"0", *shards, "000000.parquet")
+    assert loc.listdir(*shards) == ["000000.parquet"]
+    assert not loc.exists(*shards, "000001.parquet")
+    other = s3fs.S3FileSystem(skip_instance_cache=True)  # as another process would
+    other.pipe_file(loc.path(*shards, "000001.parquet"), b"1")
+    assert loc.listdir(*shards) == ["000000.parquet", "000001.parquet"]
+    assert loc.exists(*shards, "000001.parquet")
+
+
 def test_second_epoch_through_the_cache_reads_nothing_remote(
         s3_url: str, tmp_path: Path, requests: collections.Counter[str]) -> None:
     ingest(FakeSource(8, sequences=1), create_store(s3_url), "fake", shard_frames=4)
