@@ -20,6 +20,7 @@ from dstdata.cli_args import (
     non_negative_int,
     open_interval,
     output_file,
+    output_path,
     percentage,
     positive_float,
     positive_int,
@@ -399,7 +400,7 @@ def _add_layers(sub: argparse._SubParsersAction) -> None:
     ex.add_argument("store", help="store path or fsspec URL")
     ex.add_argument("--domain", required=True)
     ex.add_argument("--name", required=True)
-    ex.add_argument("--out", required=True, type=output_file, help="FILE.npz")
+    ex.add_argument("--out", required=True, type=output_path, help="FILE.npz")
     ex.set_defaults(handler=_cmd_layers_export)
 
 

@@ -35,6 +35,7 @@ __all__ = [
     "non_negative_int",
     "open_interval",
     "output_file",
+    "output_path",
     "percentage",
     "positive_float",
     "positive_int",
@@ -242,4 +243,20 @@ def output_file(text: str) -> str:
     folder = os.path.dirname(os.path.abspath(text))
     if not os.path.isdir(folder):
         _fail(text, f"a file in an existing folder ({folder} does not exist)")
+    return text
+
+
+@_validator("output path", ("/dev/null/out.npz", "/"))
+def output_path(text: str) -> str:
+    """A local file to write whose missing folders the command creates: it must not be a
+    folder, and none of the folders above it may be a file.  (URLs pass unchecked.)"""
+    if "://" in text:
+        return text
+    if not text or os.path.isdir(text):
+        _fail(text, "a file name to write (this is a folder)")
+    folder = os.path.dirname(os.path.abspath(text))
+    while not os.path.exists(folder):
+        folder = os.path.dirname(folder)
+    if not os.path.isdir(folder):
+        _fail(text, f"a file in a folder ({folder} is a file)")
     return text

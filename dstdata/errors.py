@@ -19,6 +19,7 @@
     │   ├── SchemaVersionError                 unknown format version (names found and supported)
     │   ├── StoreExistsError (FileExistsError) refusing to replace without overwrite
     │   ├── DomainNotFoundError (KeyError)
+    │   ├── ArrayNotFoundError (KeyError)      a domain has no array or layer of that name
     │   ├── IncompleteStoreError               manifest missing: an interrupted write
     │   ├── CorruptStoreError                  a chunk, shard, table or manifest damaged on disk
     │   └── LeaseHeldError                     another writer holds the domain's lease
@@ -34,6 +35,7 @@ catches :class:`DstDataError` at the boundary, prints ``TypeName: message`` and 
 from __future__ import annotations
 
 __all__ = [
+    "ArrayNotFoundError",
     "CalibrationError",
     "CorruptFileError",
     "CorruptStoreError",
@@ -141,6 +143,13 @@ class StoreExistsError(StoreError, FileExistsError):
 
 class DomainNotFoundError(StoreError, KeyError):
     """No domain of that name in the store."""
+
+    def __str__(self) -> str:  # KeyError quotes its message; keep it readable
+        return str(self.args[0]) if self.args else ""
+
+
+class ArrayNotFoundError(StoreError, KeyError):
+    """No array or layer of that name in the domain (the message lists the ones it has)."""
 
     def __str__(self) -> str:  # KeyError quotes its message; keep it readable
         return str(self.args[0]) if self.args else ""

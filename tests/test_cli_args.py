@@ -96,6 +96,8 @@ MATRIX: dict[str, Entry] = {
             ("kitti {kitti} --store {tmp} --camera nosuch", "nosuch"),
             ("kitti {kitti} --store {tmp} --depth nosuch", "nosuch"),
             ("kitti {kitti} --store {tmp} --domain a/b", "a/b"),
+            ("kitti {kitti} --store {tmp} --scheduler bogus", "--scheduler"),
+            ("kitti {kitti} --store {tmp} --scheduler local:0", "--scheduler"),
         ],
     ),
     "dstdata adjust": Entry(
@@ -106,6 +108,8 @@ MATRIX: dict[str, Entry] = {
             ("{nostore} --source d --target d --size 32x32 --out {name}", "{nostore}"),
             ("{store} --source d --target d --size 0x32 --out {name}", "--size"),
             ("{store} --source d --target d --size 32x32 --out a/b", "a/b"),
+            ("{store} --source d --target d --size 32x32 --out {name} --scheduler local:x",
+             "--scheduler"),
             ("{store} --source d --target d --size 32x32 --out {name} --split nosuch", "nosuch"),
             ("{store} --source d --size 32x32 --out {name} --fx 10 --fy 10 --cx 5", "--cy"),
             ("{store} --source d --target d --size 32x32 --out {name} --fx 10", "--target"),
@@ -151,7 +155,7 @@ MATRIX: dict[str, Entry] = {
         "{store} --domain d --name pred/x --out {tmp}.npz",
         [
             ("{store} --domain d --name pred/nope --out {tmp}.npz", "pred/nope"),
-            ("{store} --domain d --name pred/x --out {missing}/x.npz", "--out"),
+            ("{store} --domain d --name pred/x --out {file}/x.npz", "--out"),
             ("{store} --domain nope --name pred/x --out {tmp}.npz", "nope"),
         ],
     ),
@@ -448,3 +452,30 @@ def test_train_with_a_wrong_domain_writes_no_run(places: dict[str, str],
     rc, _, err = _run("dsttrain train", argv, capsys)
     _check_one_line(err, "nope", rc)
     assert not (out / "config.json").exists()
+
+
+def test_library_raises_project_errors_for_bad_values(places: dict[str, str]) -> None:
+    """The checks behind the CLI live in the library too: project errors, never a bare
+    IndexError / KeyError / OSError (the subclasses stay IndexError / KeyError for callers)."""
+    from dstdata.errors import ArrayNotFoundError, DstDataError, FrameIndexError, StoreError
+    from dstdata.ingest import ingest
+    from dstdata.store import open_store
+    from dstdata.testing import FakeSource
+
+    domain = open_store(places["store"]).domain("d")
+    for index in (20, -1):
+        with pytest.raises(FrameIndexError, match=r"domain 'd' has 20 frames \(0\.\.19\)"):
+            domain.read("image", index)
+    assert issubclass(FrameIndexError, IndexError) and issubclass(FrameIndexError, DstDataError)
+    assert [f.frame_key for f in (domain.read_frame(i) for i in (0, 19))] == [
+        f"{i:010d}" for i in (0, 19)
+    ]
+    with pytest.raises(ArrayNotFoundError, match="no array or layer 'pred/nope'"):
+        domain.read("pred/nope", 0)
+    with pytest.raises(StoreError, match="is a file"):
+        create_store(places["file"])
+    store = create_store(Path(places["root"]) / "limit-store")
+    for limit in (0, -1):
+        with pytest.raises(DstDataError, match="limit"):
+            ingest(FakeSource(3), store, "fake", limit=limit)
+    assert "fake" not in store.domains

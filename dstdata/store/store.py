@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 
 from dstdata import __version__
 from dstdata.errors import (
+    ArrayNotFoundError,
     CorruptStoreError,
     DomainNotFoundError,
     FrameIndexError,
@@ -329,7 +330,7 @@ class Domain:
             self._arrays, self._pid = {}, os.getpid()
         if name not in self._arrays:
             if not self.has(name):
-                raise KeyError(
+                raise ArrayNotFoundError(
                     f"domain {self.name!r} has no array or layer {name!r}; it has arrays "
                     f"{list(self.array_names)} and layers {list(self.layers)}"
                 )
