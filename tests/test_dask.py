@@ -57,8 +57,10 @@ def test_ingest_and_adjust_equal_the_single_process_run(tmp_path: Path, cluster:
     src = FakeSource(14, sequences=2, fail=frozenset({2, 7}))
     ref, out = tmp_path / "ref", tmp_path / "dask"
     a = ingest(src, create_store(ref), "fake", shard_frames=3, on_error="skip")
+    done: list[int] = []
     b = ingest(src, create_store(out), "fake", shard_frames=3, on_error="skip",
-               scheduler=cluster.scheduler_address)
+               scheduler=cluster.scheduler_address, progress=done.append)
+    assert sum(done) == 14 and len(done) == 5  # one step per completed round-1 task
     assert (a.frames, a.skipped) == (b.frames, b.skipped) == (12, a.skipped)
     assert len(a.skipped) == 2
     for store in (create_store(ref), create_store(out)):
@@ -184,6 +186,19 @@ def test_cluster_run_into_an_s3_store(tmp_path: Path, cluster: Any,
     finally:
         _drop_s3_instances()
         server.stop()
+
+
+def _fail_on_two(x: int) -> int:
+    if x == 2:
+        raise ValueError("task 2 failed")
+    return x
+
+
+def test_map_tasks_yields_results_and_reraises_a_task_error(cluster: Any) -> None:
+    got = dict(map_tasks(cluster.scheduler_address, abs, [-3, 4, -5]))
+    assert got == {0: 3, 1: 4, 2: 5}
+    with pytest.raises(ValueError, match="task 2 failed"):
+        list(map_tasks(cluster.scheduler_address, _fail_on_two, [1, 2, 3]))
 
 
 def test_scheduler_flag_and_errors(tmp_path: Path) -> None:

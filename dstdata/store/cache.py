@@ -16,6 +16,12 @@ are never cached; writes never go through the cache.  Files land in the cache th
 temporary name and a rename, so a reader killed mid-download leaves no partial file, and
 several processes may share one cache folder.  Old folders are not removed automatically;
 delete ``DIR`` (or its subfolders) to reclaim space.
+
+Why not fsspec's own ``simplecache``/``filecache``: Zarr reads a shard's index with a
+suffix request (``_cat_file(path, start=-n)``), which their async ``_cat_file`` seeks to as
+an absolute offset (an ``OSError``); ``filecache``'s async path does not record what it
+downloaded (every read downloads again); and both write the cached copy in place, so a
+reader killed mid-download leaves a truncated file that later reads take as whole.
 """
 
 from __future__ import annotations
