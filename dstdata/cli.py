@@ -19,6 +19,7 @@ from dstdata.cli_args import (
     finite_float,
     non_negative_int,
     open_interval,
+    output_dir,
     output_file,
     output_path,
     percentage,
@@ -129,7 +130,7 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("synth", help="write a synthetic drive in a dataset's native layout")
     p.add_argument("--format", required=True, choices=sorted(WRITERS))
-    p.add_argument("--out", required=True, help="output folder (must be empty)")
+    p.add_argument("--out", required=True, type=output_dir, help="output folder (must be empty)")
     p.add_argument(
         "--frames", type=positive_int, default=20,
         help="frames per sequence (default %(default)s)",
@@ -241,7 +242,7 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
     res = ingest(
         source,
         store,
-        args.domain or args.dataset,
+        args.dataset if args.domain is None else args.domain,
         workers=args.workers,
         limit=args.limit,
         on_error=args.on_error,

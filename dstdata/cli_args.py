@@ -34,6 +34,7 @@ __all__ = [
     "non_negative_float",
     "non_negative_int",
     "open_interval",
+    "output_dir",
     "output_file",
     "output_path",
     "percentage",
@@ -259,4 +260,20 @@ def output_path(text: str) -> str:
         folder = os.path.dirname(folder)
     if not os.path.isdir(folder):
         _fail(text, f"a file in a folder ({folder} is a file)")
+    return text
+
+
+@_validator("output folder", ("/dev/null", "/dev/null/run"))
+def output_dir(text: str) -> str:
+    """A local folder to write (a run, a layout): absent (the command creates it) or a
+    folder, and none of the folders above it a file.  (URLs pass unchecked.)"""
+    if "://" in text:
+        return text
+    if not text or (os.path.exists(text) and not os.path.isdir(text)):
+        _fail(text, "a folder to write (this is a file)")
+    folder = os.path.dirname(os.path.abspath(text))
+    while not os.path.exists(folder):
+        folder = os.path.dirname(folder)
+    if not os.path.isdir(folder):
+        _fail(text, f"a folder to write ({folder} is a file)")
     return text

@@ -62,6 +62,7 @@ from dstdata.cli_args import (
     existing_file,
     factor,
     non_negative_int,
+    output_dir,
     output_file,
     positive_float,
     positive_int,
@@ -322,7 +323,8 @@ def _build_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--domains", required=True, help="comma-separated domains to mix, e.g. A,B")
     p.add_argument("--mode", choices=["self", "sup"], required=True,
                    help="self-supervised (depth + pose) or supervised (depth on GT)")
-    p.add_argument("--out", required=True, metavar="RUN", help="run folder to write")
+    p.add_argument("--out", required=True, type=output_dir, metavar="RUN",
+                   help="run folder to write")
     p.add_argument("--split", default=None, help="keep target frames of this split (default: "
                    "every frame with both neighbours)")
     length = p.add_mutually_exclusive_group()
@@ -429,7 +431,8 @@ def _build_train_seg(p: argparse.ArgumentParser) -> None:
     p.add_argument("store", help="store path or URL")
     p.add_argument("--domains", required=True, help="comma-separated domains with a semantic "
                    "array, e.g. A,B")
-    p.add_argument("--out", required=True, metavar="RUN", help="run folder to write")
+    p.add_argument("--out", required=True, type=output_dir, metavar="RUN",
+                   help="run folder to write")
     p.add_argument("--size", default=None, type=size_hxw32, metavar="HxW",
                    help="training size, multiples of 32 (default: the canvas rounded down)")
     p.add_argument("--steps", type=positive_int, default=500, help="optimiser steps (default 500)")
@@ -455,7 +458,8 @@ def _cmd_train_seg(args: argparse.Namespace) -> int:
 
 def _build_export_onnx(p: argparse.ArgumentParser) -> None:
     p.add_argument("run", help="run folder written by dsttrain train-seg")
-    p.add_argument("--out", required=True, metavar="DIR", help="writes model.onnx + card.json")
+    p.add_argument("--out", required=True, type=output_dir, metavar="DIR",
+                   help="writes model.onnx + card.json")
 
 
 def _cmd_export_onnx(args: argparse.Namespace) -> int:

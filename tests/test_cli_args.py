@@ -96,6 +96,7 @@ MATRIX: dict[str, Entry] = {
             ("kitti {kitti} --store {tmp} --camera nosuch", "nosuch"),
             ("kitti {kitti} --store {tmp} --depth nosuch", "nosuch"),
             ("kitti {kitti} --store {tmp} --domain a/b", "a/b"),
+            ("kitti {kitti} --store {tmp} --domain=", "domain name ''"),
             ("kitti {kitti} --store {tmp} --scheduler bogus", "--scheduler"),
             ("kitti {kitti} --store {tmp} --scheduler local:0", "--scheduler"),
         ],
@@ -227,7 +228,7 @@ MATRIX: dict[str, Entry] = {
     "dsttrain run": Entry(
         "{file} --out {tmp}",
         [("{missing} --out {tmp}", "CONFIG.toml"), ("{file} --out {tmp}", "{file}"),
-         ("{file} --out {tmp} --from nosuch", "--from")],
+         ("{file} --out {tmp} --from nosuch", "--from"), ("{file} --out {file}", "--out")],
     ),
     "dsttrain demo": Entry("--out {tmp}", [("--out {file}", "--out")]),
     "dsttrain train": Entry(
@@ -241,6 +242,7 @@ MATRIX: dict[str, Entry] = {
             (TRAIN + " --encoder-weights {missing}", "--encoder-weights"),
             (TRAIN + " --epochs 2", "--epochs"),
             (TRAIN.replace("32x32", "100x64"), "--size"),
+            (TRAIN.replace("--out {tmp}", "--out {file}"), "--out"),
         ],
     ),
     "dsttrain predict": Entry(
@@ -256,10 +258,12 @@ MATRIX: dict[str, Entry] = {
             ("{store} --domains nope --out {tmp} --size 32x32 --steps 1", "nope"),
             ("{nostore} --domains d --out {tmp} --size 32x32 --steps 1", "{nostore}"),
             ("{store} --domains d,,e --out {tmp} --steps 1", "--domains"),
+            ("{store} --domains d --out {file}/run --steps 1", "--out"),
         ],
     ),
     "dsttrain export-onnx": Entry(
-        "{missing} --out {tmp}", [("{missing} --out {tmp}", "{missing}")]
+        "{missing} --out {tmp}",
+        [("{missing} --out {tmp}", "{missing}"), ("{missing} --out {file}", "--out")],
     ),
 }
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from dstdata.cli_args import DEVICES, existing_file, positive_int
+from dstdata.cli_args import DEVICES, existing_file, output_dir, positive_int
 
 __all__ = ["build_demo", "build_run", "cmd_demo", "cmd_run"]
 
@@ -15,7 +15,7 @@ def build_run(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("config", metavar="CONFIG.toml", type=existing_file,
                    help="the recipe (docs/pipeline.md)")
-    p.add_argument("--out", required=True, metavar="RUN",
+    p.add_argument("--out", required=True, type=output_dir, metavar="RUN",
                    help="run folder: stages.json, one folder per stage, report.md")
     p.add_argument("--from", dest="start", default=None, metavar="STAGE", choices=STAGE_NAMES,
                    help="redo this stage and every later one (earlier ones must be done)")
@@ -38,7 +38,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def build_demo(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", required=True, metavar="DIR",
+    p.add_argument("--out", required=True, type=output_dir, metavar="DIR",
                    help="writes DIR/raw (synthetic layouts), DIR/store, DIR/run")
     p.add_argument("--steps", type=positive_int, default=None,
                    help="optimiser steps of each training (default: the demo's)")
