@@ -26,6 +26,7 @@ batch 4 at 640×192, forward + backward + Adam) on batches from the store loader
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 import time
 from collections.abc import Iterator
@@ -237,6 +238,8 @@ def main() -> None:
         for name, (r, c) in results.items():
             cpu = f", CPU {c:7.1f} samples/s" if args.workers == 0 else ""
             print(f"  {name:8s} wall {r:7.1f} samples/s ({1000 / r:6.1f} ms/sample){cpu}")
+        print(f"load average {' '.join(f'{x:.1f}' for x in os.getloadavg())} "
+              f"on {os.cpu_count()} cores (CPU time is the steadier figure under load)")
         for base in ("md2", "md2-s0"):
             wall = results["store"][0] / results[base][0]
             cpu_ratio = results["store"][1] / results[base][1]

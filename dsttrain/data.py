@@ -46,10 +46,17 @@ taken over the whole canvas, padding included.  The epoch lives in a
 shared-memory tensor, so :meth:`set_epoch` reaches persistent DataLoader workers too (call it
 before iterating the loader; :class:`~dsttrain.sampler.MixedBatchSampler.set_epoch` does).
 
-Reading: the planes of one sample (the frames' RGB as one slice when they are consecutive,
-``valid``, motion, depth) are fetched in one round trip of Zarr's event loop; any read error
-falls back to ``Domain.read``, which reports damage (``CorruptStoreError``), and an all-zero
-RGB plane (what a deleted shard reads as) is re-checked that way.
+Reading: on a local store the planes of one sample come from ``Domain.read_many``, which
+decodes the chunks straight from the shard files (``dstdata.store._shardread``: shard index
+kept per process, ``pread`` + zarr's own codec objects) and reads anything it cannot read
+exactly with ``Domain.read``, which reports damage (``CorruptStoreError``).  Other stores
+(object stores, a local cache) fetch the planes of one sample (the frames' RGB as one slice
+when they are consecutive, ``valid``, motion, depth) in one round trip of Zarr's event loop;
+any read error falls back to ``Domain.read``, and an all-zero RGB plane (what a deleted shard
+reads as) is re-checked that way.  The float conversion, flip and jitter run frame by frame
+through one interleaved work plane (``cv2.LUT`` for ``v / 255``, the jitter in place,
+``cv2.split`` into the channel-first output), so the item is built in about three passes
+over the RGB.
 
 Processes: the dataset pickles as ``(store url, domain name)`` plus its frame list; each
 worker opens the store on first use and re-opens after a fork (Zarr handles are never
