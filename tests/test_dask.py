@@ -17,7 +17,12 @@ import pytest
 distributed = pytest.importorskip("distributed")
 
 from dstdata.adjust import adjust_domain, canvas_from_domain  # noqa: E402
-from dstdata.errors import CorruptFileError, SchedulerError, UsageError  # noqa: E402
+from dstdata.errors import (  # noqa: E402
+    CorruptFileError,
+    SchedulerError,
+    SourceError,
+    UsageError,
+)
 from dstdata.ingest import ingest  # noqa: E402
 from dstdata.scheduler import map_tasks, parse_scheduler  # noqa: E402
 from dstdata.sources.base import FrameRef  # noqa: E402
@@ -105,6 +110,39 @@ def test_killed_worker_task_reruns_elsewhere(tmp_path: Path, cluster: Any) -> No
                  on_error="skip", scheduler=cluster.scheduler_address)
     assert marker.exists()  # a worker really died inside a shard task
     assert res.frames == 11
+    assert_same_store(tmp_path / "ref", tmp_path / "dask")
+
+
+class SecondLoadFails(FakeSource):
+    """Frame ``flaky`` loads the first time and fails the second (in round 2)."""
+
+    def __init__(self, n: int, marker: str, flaky: int, **kw: Any) -> None:
+        super().__init__(n, **kw)
+        self.marker, self.flaky = marker, flaky
+
+    def load(self, ref: FrameRef) -> Frame:
+        if int(ref.payload["i"]) == self.flaky:
+            if os.path.exists(self.marker):
+                raise CorruptFileError(f"/fake/{ref.files[0]}: changed under the ingest")
+            Path(self.marker).write_text("loaded once")
+        return super().load(ref)
+
+
+def test_stopped_in_the_dense_round_resumes_only_what_is_missing(
+        tmp_path: Path, cluster: Any) -> None:
+    """A driver stopped during round 2 (here: a frame that no longer loads) leaves dense
+    shards; the rerun keeps those whose cursor holds the layout's frames."""
+    fail, addr = frozenset({0}), cluster.scheduler_address
+    ingest(FakeSource(18, fail=fail), create_store(tmp_path / "ref"), "fake", shard_frames=3,
+           on_error="skip")
+    store = create_store(tmp_path / "dask")
+    flaky = SecondLoadFails(18, str(tmp_path / "marker"), flaky=17, fail=fail)
+    with pytest.raises(SourceError, match="loaded in the first pass but not now"):
+        ingest(flaky, store, "fake", shard_frames=3, on_error="skip", scheduler=addr)
+    res = ingest(FakeSource(18, fail=fail), store, "fake", shard_frames=3, on_error="skip",
+                 scheduler=addr)
+    assert res.frames == 17
+    assert 1 <= res.written < 6  # 6 dense shards, only the unwritten ones again
     assert_same_store(tmp_path / "ref", tmp_path / "dask")
 
 
