@@ -191,7 +191,10 @@ def _incomplete(store: Store, name: str, *, committed: bool = False) -> list[Fin
             f"staging/{name} left over",
             "no staging folder for a committed domain",
             severity="warning",
-            fix=f"the domain is complete; delete {loc.path('staging', name)}",
+            fix=(
+                "the domain is complete; rerun the command that wrote it (it removes the "
+                f"leftover) or delete {loc.path('staging', name)}"
+            ),
         )
         return ctx.findings
     done = len(loc.listdir("staging", name, "shards"))

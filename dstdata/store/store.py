@@ -195,11 +195,25 @@ class Store:
         if name not in self.domains or overwrite:
             return False
         if self.domain(name).attrs.get("plan_sha256") == spec.attrs.get("plan_sha256"):
+            self._drop_leftover_staging(name)
             return True
         raise StoreExistsError(
             f"{self.url}: domain {name!r} exists with other content; pass --overwrite to "
             "replace it"
         )
+
+    def _drop_leftover_staging(self, name: str) -> None:
+        """Remove ``staging/<name>`` left by a writer killed between recording the domain in
+        the manifest and removing its staging folder; a live writer's folder is left alone."""
+        from dstdata.errors import LeaseHeldError
+        from dstdata.store.lock import clear_staging
+
+        if not self.location.exists("staging", name):
+            return
+        try:
+            clear_staging(self.location, "staging", name)
+        except LeaseHeldError:
+            log.info("staging/%s belongs to a live writer; left in place", name)
 
     def domain_writer(
         self, name: str, spec: DomainSpec, *, overwrite: bool = False

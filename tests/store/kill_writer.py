@@ -17,7 +17,7 @@ def write(url: str, name: str) -> None:
     frames = make_frames(24, sequences=3, size=(96, 48), semantic=True)
     spec = spec_for_frames(frames, shard_frames=3)
     store = create_store(url)
-    if name in store.domains:
+    if store.holds_plan(name, spec):  # as ingest/adjust do; drops a killed writer's leftovers
         print("committed", flush=True)
         return
     writer = store.domain_writer(name, spec)

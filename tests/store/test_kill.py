@@ -155,12 +155,9 @@ def test_kill_inside_a_shard_write(
     kill_writer.write(str(store), "d")  # the rerun
     findings = [(f.check, f.severity) for f in validate_store(str(store), deep=True)]
     files = _files(store)
-    if point == "after-manifest":
-        # complete and valid; the staging folder its removal never reached is a warning
-        assert findings == [("staging", "warning")]
-        files = {p: h for p, h in files.items() if not p.startswith("staging/d/")}
-    else:
-        assert findings == []
+    # after-manifest: the staging folder whose removal the kill prevented is gone after the
+    # rerun (it found the domain committed with the same plan and cleaned up)
+    assert findings == []
     _assert_same_domain(str(ref), str(store))
     # the whole store equals the uninterrupted one, file for file
     assert files == _files(ref)
