@@ -210,11 +210,15 @@ def adjust_domain(
     spec = _spec(src, indices, canvas, method, target)
     if store.holds_plan(out, spec, overwrite=overwrite):
         return AdjustResult(out, len(indices), canvas, 0, unchanged=True)
+    if scheduler is not None:  # a bad flag or a missing Dask fails before the store changes
+        from dstdata.scheduler import resolve
+
+        if workers > 1:
+            raise UsageError("give workers (--workers) or a scheduler (--scheduler), not both")
+        scheduler = resolve(scheduler)
     writer = store.domain_writer(out, spec, overwrite=overwrite)
     shards = [(k, [indices[i] for i in spec.shard_range(k)]) for k in writer.pending_shards()]
     if scheduler is not None:
-        if workers > 1:
-            raise UsageError("give workers (--workers) or a scheduler (--scheduler), not both")
         from dstdata.scheduler import map_tasks
 
         tasks = [(store.url, source, out, spec, [shard], canvas, method) for shard in shards]

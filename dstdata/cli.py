@@ -56,9 +56,19 @@ def _add_scheduler(p: argparse.ArgumentParser) -> None:
     holds the write lease and commits."""
     p.add_argument(
         "--scheduler",
+        type=_scheduler,
         help="run one Dask task per shard: local[:N] (N worker processes here) or "
         "tcp://HOST:PORT (a running scheduler; needs the 'dask' extra)",
     )
+
+
+def _scheduler(text: str) -> object:
+    from dstdata.scheduler import parse_scheduler
+
+    try:
+        return parse_scheduler(text)
+    except UsageError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 # -- info ---------------------------------------------------------------------------------

@@ -116,15 +116,14 @@ def ingest(
         existing = store.domain(domain)
         log.info("domain %s already holds this ingest; nothing to do", domain)
         return IngestResult(domain, len(existing), _skipped(existing.report()), unchanged=True)
-    writer = store.domain_writer(domain, spec, overwrite=overwrite)
     if scheduler is not None:  # one Dask task per shard; this process plans and commits
-        from dstdata.ingest_dask import ingest_shards
+        from dstdata.ingest_dask import ingest_on_cluster
 
-        n, skips, done, again = ingest_shards(
-            source, writer, refs, scheduler=scheduler, on_error=on_error, progress=progress)
-        writer.commit(report={"skipped": skips, "planned": len(refs)} if skips else None,
-                      n_frames=n)
+        n, skips, done, again = ingest_on_cluster(
+            source, store, domain, spec, refs, scheduler=scheduler, on_error=on_error,
+            overwrite=overwrite, progress=progress)
         return IngestResult(domain, n, skips, written=done, resumed=again)
+    writer = store.domain_writer(domain, spec, overwrite=overwrite)
     shard, cursor = writer.resume_cursor()
     start = 0 if cursor is None else int(cursor["next_ref"])
     skipped: list[dict[str, str]] = [] if cursor is None else list(cursor["skipped"])

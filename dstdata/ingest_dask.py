@@ -33,9 +33,9 @@ from typing import Any
 
 from dstdata.errors import DstDataError, SourceError
 from dstdata.sources.base import FrameRef, Source
-from dstdata.store import DomainSpec, DomainWriter, open_store
+from dstdata.store import DomainSpec, DomainWriter, Store, open_store
 
-__all__ = ["ShardTask", "ingest_shards"]
+__all__ = ["ShardTask", "ingest_on_cluster", "ingest_shards"]
 
 log = logging.getLogger(__name__)
 
@@ -139,6 +139,31 @@ def _cursor_refs(writer: DomainWriter, shard: int) -> list[int] | None:
         return None
     refs = cur.get("refs")
     return None if refs is None else [int(r) for r in refs]
+
+
+def ingest_on_cluster(
+    source: Source,
+    store: Store,
+    domain: str,
+    spec: DomainSpec,
+    refs: Sequence[FrameRef],
+    *,
+    scheduler: Any,
+    on_error: str,
+    overwrite: bool = False,
+    progress: Callable[[int], None] | None = None,
+) -> tuple[int, list[dict[str, str]], int, int]:
+    """Begin (lease), write every shard on ``scheduler`` (connected once, before the store
+    is touched) and commit domain ``domain``.  Returns what :func:`ingest_shards` does."""
+    from dstdata.scheduler import connect, resolve
+
+    with connect(resolve(scheduler)) as client:
+        writer = store.domain_writer(domain, spec, overwrite=overwrite)
+        n, skips, written, resumed = ingest_shards(
+            source, writer, refs, scheduler=client, on_error=on_error, progress=progress)
+    writer.commit(report={"skipped": skips, "planned": len(refs)} if skips else None,
+                  n_frames=n)
+    return n, skips, written, resumed
 
 
 def ingest_shards(

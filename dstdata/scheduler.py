@@ -38,7 +38,7 @@ from typing import Any, TypeVar
 
 from dstdata.errors import SchedulerError, UsageError
 
-__all__ = ["SchedulerSpec", "connect", "map_tasks", "parse_scheduler"]
+__all__ = ["SchedulerSpec", "connect", "map_tasks", "parse_scheduler", "resolve"]
 
 log = logging.getLogger(__name__)
 
@@ -84,6 +84,14 @@ def parse_scheduler(text: str) -> SchedulerSpec:
         f"--scheduler {text!r}: expected 'local', 'local:N' (N worker processes on this "
         "machine) or the address of a Dask scheduler such as 'tcp://HOST:8786'"
     )
+
+
+def resolve(scheduler: str | SchedulerSpec | Any) -> SchedulerSpec | Any:
+    """``scheduler`` checked before any work starts: a string parsed
+    (:class:`UsageError` when malformed), and Dask distributed importable
+    (:class:`SchedulerError` otherwise).  A ``Client`` is returned as it is."""
+    _distributed()
+    return parse_scheduler(scheduler) if isinstance(scheduler, str) else scheduler
 
 
 def _distributed() -> Any:

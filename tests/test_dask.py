@@ -248,8 +248,18 @@ def test_scheduler_flag_and_errors(tmp_path: Path) -> None:
             parse_scheduler(bad)
     import dask
 
-    with dask.config.set({"distributed.comm.timeouts.connect": "1s"}), pytest.raises(
-            SchedulerError, match="cannot reach the Dask scheduler"):
-        list(map_tasks("tcp://127.0.0.1:9", abs, [1]))
+    store = create_store(tmp_path / "s")
+    with dask.config.set({"distributed.comm.timeouts.connect": "1s"}):
+        with pytest.raises(SchedulerError, match="cannot reach the Dask scheduler"):
+            list(map_tasks("tcp://127.0.0.1:9", abs, [1]))
+        with pytest.raises(SchedulerError, match="cannot reach"):
+            ingest(FakeSource(4), store, "f", scheduler="tcp://127.0.0.1:9")
+    assert store.pending_domains() == ()  # refused before the store was touched
+    from dstdata.cli import main
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["adjust", str(tmp_path / "s"), "--source", "f", "--out", "g", "--size", "8x8",
+              "--fx", "5", "--fy", "5", "--cx", "4", "--cy", "4", "--scheduler", "local:x"])
+    assert exit_.value.code == 2
     with pytest.raises(UsageError, match="not both"):
-        ingest(FakeSource(4), create_store(tmp_path / "s"), "f", workers=2, scheduler="local:1")
+        ingest(FakeSource(4), store, "f", workers=2, scheduler="local:1")
