@@ -287,6 +287,17 @@ def test_color_jitter_matches_an_independent_implementation(
     np.testing.assert_allclose(got[1].transpose(2, 0, 1), second, atol=2e-5)
 
 
+@pytest.mark.parametrize("hue", [-0.1, -0.03, 0.04, 0.1])
+def test_hue_on_a_full_size_image_matches_an_independent_implementation(hue: float) -> None:
+    """Large enough for OpenCV's vectorised HSV path (a few pixels take its scalar path,
+    which wraps negative hues by itself, so the small-image test above cannot see it)."""
+    rng = np.random.default_rng(7)
+    img = rng.random((3, 24, 64)).astype(np.float32).astype(np.float64)
+    img[:, :4] = [[[1.0]], [[0.1]], [[0.05]]]  # red rows: H near 0, wraps for hue < 0
+    got = color_jitter(img.transpose(1, 2, 0)[None], (3, 0, 1, 2), 1.0, 1.0, 1.0, hue)[0]
+    np.testing.assert_allclose(got.transpose(2, 0, 1), _np_jitter(img, 3, hue), atol=2e-5)
+
+
 # -- selection --------------------------------------------------------------------------
 
 
