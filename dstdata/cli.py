@@ -153,10 +153,13 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--size", type=size_wxh, help="image size WxH (default: the dataset's own)")
     focal = p.add_mutually_exclusive_group()
     focal.add_argument(
-        "--fov-deg", type=open_interval(0, 180, "degrees"), help="horizontal field of view"
+        "--fov-deg", type=open_interval(0, 180, "degrees"),
+        help="horizontal field of view in degrees",
     )
     focal.add_argument("--fx", type=positive_float, help="focal length in pixels")
-    p.add_argument("--camera-height", type=positive_float, help="above the road, metres")
+    p.add_argument(
+        "--camera-height", type=positive_float, help="camera height above the road, metres"
+    )
     p.add_argument(
         "--cameras",
         help="comma-separated subset of the rig's cameras (formats "
