@@ -15,7 +15,7 @@ def _quickstart() -> list[str]:
 
 def test_quickstart_is_two_commands_and_ci_runs_the_test_one() -> None:
     main_job, tests = _quickstart()
-    assert "dstdata demo" in main_job
+    assert "dsttrain demo" in main_job and main_job.startswith("python3 -m venv .venv")
     assert "pytest" in tests
     ci = (ROOT / ".ci" / "run").read_text()
     assert tests.replace("pip install", "pip install -q") in ci
