@@ -39,7 +39,8 @@ images may differ in size, but each prediction must match its GT's size.
 ``all`` and ``filtered`` (null without ``--filter``).
 
 Errors of this project (:class:`dstdata.errors.DstDataError`) are printed as
-``TypeName: message`` on stderr with exit status 1.
+``TypeName: message`` on stderr with exit status 1; a bad argument (refused by the validators
+of :mod:`dstdata.cli_args`) as one ``UsageError: …`` line with exit status 2.
 """
 
 from __future__ import annotations
