@@ -33,9 +33,10 @@ against the moving ones (also recall over the moving sightings big enough to be 
 ``masks/…`` with ``motion`` (summed over frames).  Also the depth quality of the two
 networks (AbsRel vs GT, median-scaled for ``self``; ``sup`` both ways).
 
-Budget: the defaults take ~20 min on the dev machine's 2 cores under a load average of ~14
-(self-supervised steps ~4.5 s at batch 2, supervised ~2.5 s); the networks are therefore
-far from converged.  The figures are a record for the issue note, not a benchmark.
+Budget: the defaults took 26.5 min on the dev machine's 2 cores under a load average of ~14
+(self-supervised steps ~6.8 s at batch 2, supervised ~2.1 s); the networks are therefore
+far from converged.  The figures (``docs/experiments.md``) are a record for the issue
+note, not a benchmark.
 """
 
 from __future__ import annotations
