@@ -14,7 +14,9 @@ shard cannot see the stream, so the cluster run works in two rounds (``docs/scal
    is the *i*-th planned frame that loads.  Shards before the first skipped frame are
    already right; each later shard is decoded and written again by one task from the
    frames it now holds (skips are rare: damaged files).  A shard is known to be right when
-   its cursor's ``refs`` (the planned frames it holds) equal the layout's.
+   its cursor's ``refs`` (the planned frames it holds) equal the layout's; the others are
+   unmarked (their table fragment removed) before round 2 starts, so every marked shard is
+   right at any moment a driver may be killed.
 
 The content (arrays, table, report, checksums) equals the single-process run byte for byte:
 the same frames go through the same :meth:`DomainWriter.write_shard` call in the same
@@ -211,11 +213,19 @@ def ingest_shards(
         n_dense = -(-count // sf)
         first = min(gone) // sf  # shards before it hold the planned frames already
         committed = set(writer.committed_shards())
+        loc = writer.store.location
+        # unmark the planned shards that do not hold the layout's frames first: every marked
+        # shard is then right, for this engine and for the single-host one resuming
+        for s in sorted(committed):
+            dense = survivors[s * sf : (s + 1) * sf]
+            if s >= first and (s >= n_dense or _cursor_refs(writer, s) != dense):
+                loc.remove("staging", name, "shards", f"{s:06d}.parquet")
+                committed.discard(s)
         tasks = []
         for s in range(first, n_dense):
             ix = survivors[s * sf : (s + 1) * sf]
-            if s in committed and _cursor_refs(writer, s) == ix:
-                continue  # rewritten by an earlier (killed) driver
+            if s in committed:
+                continue  # already dense (an earlier, killed driver rewrote it)
             last = s == n_dense - 1
             short = last and len(ix) < sf
             nxt = len(refs) if short else ix[-1] + 1

@@ -4,6 +4,7 @@ change nothing once the command is rerun."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -139,6 +140,13 @@ def test_stopped_in_the_dense_round_resumes_only_what_is_missing(
     flaky = SecondLoadFails(18, str(tmp_path / "marker"), flaky=17, fail=fail)
     with pytest.raises(SourceError, match="loaded in the first pass but not now"):
         ingest(flaky, store, "fake", shard_frames=3, on_error="skip", scheduler=addr)
+    staging = tmp_path / "dask" / "staging" / "fake"
+    dense = [i for i in range(18) if i not in fail]
+    marked = sorted(int(p.stem) for p in (staging / "shards").glob("*.parquet"))
+    assert 5 not in marked  # planned shard 5 (frames 15-17) was unmarked, then failed
+    for k in marked:  # every marked shard holds the dense layout's frames
+        cursor = json.loads((staging / "cursors" / f"{k:06d}.json").read_text())
+        assert cursor["refs"] == dense[3 * k : 3 * k + 3]
     res = ingest(FakeSource(18, fail=fail), store, "fake", shard_frames=3, on_error="skip",
                  scheduler=addr)
     assert res.frames == 17
