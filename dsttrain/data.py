@@ -81,7 +81,7 @@ import torch.nn.functional as F
 from numpy.typing import NDArray
 from zarr.core.sync import sync as zarr_sync
 
-from dstdata.errors import UsageError
+from dstdata.errors import FrameIndexError, UsageError
 from dstdata.store import Domain, open_store
 from dsttrain.sampler import MixedBatchSampler, mixed_dataset
 
@@ -473,7 +473,9 @@ class TripletDataset(torch.utils.data.Dataset[dict[str, Any]]):
 
     def __getitem__(self, i: int) -> dict[str, Any]:
         if not -len(self) <= i < len(self):
-            raise IndexError(f"TripletDataset({self.name!r}): item {i} outside [0, {len(self)})")
+            raise FrameIndexError(
+                f"TripletDataset({self.name!r}): item {i} outside [0, {len(self)})"
+            )
         i = int(i) % len(self)
         ids, target = self.frame_ids[i], int(self.indices[i])
         aug = self.augmentation(i)
