@@ -12,7 +12,8 @@ Per arm: G fitted on the source test split, the target's oracle G, their ratio, 
 target test split AbsRel with the transferred G, AbsRel_norm and scale_ratio.  The paper's
 supplement reports target AbsRel 0.423 (A) and 0.847 (B) against 0.084 for the method.
 
-    python bench/experiment_transfer.py --out /tmp/transfer [--steps 120] [--frames 16]
+    python bench/experiment_transfer.py --out /tmp/transfer [--steps 120] [--frames 16] \
+        [--arms fov,naive-crop,naive-resize] [--fit pairwise|origin]
 
 Writes ``OUT/results.json`` and prints the Markdown table (``docs/experiments.md``).  Reruns
 skip what is done (each arm is a resumable ``dsttrain run``).
@@ -34,8 +35,9 @@ from dsttrain.pipeline.config import parse_config
 ARMS = ("fov", "naive-crop", "naive-resize")
 
 
-def run_arm(out: Path, store: Path, method: str, steps: int) -> dict[str, Any]:
+def run_arm(out: Path, store: Path, method: str, steps: int, fit: str) -> dict[str, Any]:
     data = tomllib.loads(demo_config(store, steps=steps))
+    data["fit_scale"]["method"] = fit
     data["run"]["tag"] = f"transfer-{method}"
     data["run"]["progress"] = False
     data["adjust"]["method"] = method
@@ -72,15 +74,18 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=120, help="steps of each training")
     p.add_argument("--frames", type=int, default=16, help="frames per sequence (3 sequences)")
     p.add_argument("--arms", default=",".join(ARMS))
+    p.add_argument("--fit", choices=["pairwise", "origin"], default="pairwise",
+                   help="G_dscale estimator (origin for smoke runs of a few steps)")
     args = p.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     store = write_demo_store(args.out, frames=args.frames)
     results = {}
     for arm in args.arms.split(","):
-        results[arm] = run_arm(args.out, store, arm, args.steps)
+        results[arm] = run_arm(args.out, store, arm, args.steps, args.fit)
         print(f"{arm}: {results[arm]['seconds']:.0f} s", flush=True)
     (args.out / "results.json").write_text(json.dumps(
-        {"steps": args.steps, "frames": args.frames, "arms": results}, indent=2) + "\n")
+        {"steps": args.steps, "frames": args.frames, "fit": args.fit, "arms": results},
+        indent=2) + "\n")
     print(table(results))
 
 
