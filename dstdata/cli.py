@@ -508,6 +508,7 @@ def _add_segment(sub: argparse._SubParsersAction) -> None:
         help="processes, one session each",
     )
     p.add_argument("--overwrite", action="store_true", help="replace layers with other content")
+    _add_scheduler(p)
     p.set_defaults(handler=_cmd_segment)
 
 
@@ -527,6 +528,7 @@ def _cmd_segment(args: argparse.Namespace) -> int:
         workers=args.workers,
         overwrite=args.overwrite,
         progress=_progress(len(domain), "segment"),
+        scheduler=args.scheduler,
     )
     if res.written:
         print(f"domain {args.domain}: wrote {', '.join(res.written)} ({len(domain)} frames)")
@@ -568,6 +570,7 @@ def _add_masks(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", default="masks/motion", help="layer to write (default masks/motion)")
     p.add_argument("--overwrite", action="store_true", help="replace a layer with other content")
+    _add_scheduler(p)
     p.set_defaults(handler=_cmd_masks)
 
 
@@ -594,6 +597,7 @@ def _cmd_masks(args: argparse.Namespace) -> int:
         out=args.out,
         overwrite=args.overwrite,
         progress=_progress(len(domain), f"masks {args.domain}"),
+        scheduler=args.scheduler,
     )
     rep = res.report
     state = "already holds these masks; unchanged" if res.unchanged else "written"

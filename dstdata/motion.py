@@ -413,6 +413,7 @@ def motion_masks(
     out: str = "masks/motion",
     overwrite: bool = False,
     progress: Callable[[int], None] | None = None,
+    scheduler: Any = None,
 ) -> MasksResult:
     """Write layer ``out`` (uint8, 1 = masked) of ``domain``: :func:`motion_mask` of every
     frame from layers (or arrays) ``unsup`` and ``sup`` (depths), ``semantic`` and
@@ -426,7 +427,10 @@ def motion_masks(
     the parameters and the input names with their fingerprints; its report holds
     ``no_road`` (frames without ``min_road_px`` road, no mask), ``flagged_per_frame``,
     ``flagged_ids`` (per frame) and totals.  Resumes an interrupted write; does nothing when
-    already committed with the same inputs and parameters."""
+    already committed with the same inputs and parameters.
+
+    ``scheduler`` (``local:N``, ``tcp://HOST:PORT`` or a ``distributed.Client``): one Dask
+    task per shard (:mod:`dstdata.scheduler`); this process takes the lease and commits."""
     from dstdata.store.layers import check_layer_name, layer_kind, write_layer
 
     params = params or MaskParams()
@@ -504,14 +508,74 @@ def motion_masks(
         "valid": "domain array valid" if has_valid else "frame size on the canvas",
         **params.to_attrs(),
     }
+    if scheduler is not None:  # a bad flag or a missing Dask fails before the store changes
+        from dstdata.scheduler import resolve
+
+        scheduler = resolve(scheduler)
     writer = domain.layer_writer(out, np.uint8, attrs=attrs, overwrite=overwrite)
     unchanged = writer.done
-    fresh = write_layer(
-        domain, out, np.uint8, compute, attrs=attrs, overwrite=overwrite, progress=progress,
-        report=report,
-    )
+    if scheduler is not None:
+        from dstdata.scheduler import map_tasks
+
+        tasks = [_MaskTask(domain.store.url, domain.name, out, writer.plan, k, tuple(planes),
+                           has_valid, params) for k in writer.pending_shards()]
+        for _, (k, got) in map_tasks(scheduler, _mask_shard, tasks, progress=progress,
+                                     count=lambda r: len(r[1]), name=f"masks-{domain.name}"):
+            results.update(zip(writer.shard_range(k), got, strict=True))
+        fresh = writer.commit() if writer.done else writer.commit(report())
+    else:
+        fresh = write_layer(
+            domain, out, np.uint8, compute, attrs=attrs, overwrite=overwrite,
+            progress=progress, report=report,
+        )
     rep = fresh.layer_sidecar(out)["report"] or {}
     if rep.get("no_road_count"):
         log.warning("%s: %d frame(s) without %d road pixels got no mask", domain.name,
                     rep["no_road_count"], params.min_road_px)
     return MasksResult(fresh, out, len(domain), unchanged, rep)
+
+
+# ------------------------------------------------------------------------ on Dask workers
+
+
+@dataclass(frozen=True)
+class _MaskTask:
+    """One shard of a ``--scheduler`` run (picklable): the store, the layer's plan, the
+    input planes (unsup, sup, semantic, instance[, valid])."""
+
+    url: str
+    domain: str
+    out: str
+    plan: dict[str, Any]
+    shard: int
+    planes: tuple[str, ...]
+    has_valid: bool
+    params: MaskParams
+
+
+def _mask_shard(task: _MaskTask) -> tuple[int, list[FrameMotion]]:
+    """On a worker: compute and write shard ``task.shard`` (no lease: the driver holds it);
+    returns the shard and its frames' :class:`FrameMotion` for the driver's report."""
+    from dstdata.store import open_store
+    from dstdata.store.layers import LayerWriter
+
+    domain = open_store(task.url).domain(task.domain)
+    writer = LayerWriter(domain, task.out, task.plan, done=False)
+    rng = writer.shard_range(task.shard)
+    cw, ch = domain.canvas_size
+    blocks = [_read_block(domain, name, rng) for name in task.planes]
+    block = np.zeros((len(rng), ch, cw), np.uint8)
+    got: list[FrameMotion] = []
+    for j, i in enumerate(rng):
+        if task.has_valid:
+            valid = blocks[4][j].astype(bool)
+        else:
+            row = domain.row(i)
+            valid = np.zeros((ch, cw), bool)
+            valid[: int(row["height"]), : int(row["width"])] = True
+        mask, res = motion_mask(blocks[0][j], blocks[1][j], blocks[2][j], blocks[3][j], valid,
+                                **task.params.to_attrs())
+        block[j] = mask
+        got.append(res)
+    writer.write_shard(task.shard, block)
+    return task.shard, got

@@ -414,6 +414,9 @@ def _build_predict(p: argparse.ArgumentParser) -> None:
                    help="network input size (default: the run's training size)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing layer")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from dstdata.cli import _add_scheduler
+
+    _add_scheduler(p)
 
 
 def _cmd_predict(args: argparse.Namespace) -> int:
@@ -421,7 +424,8 @@ def _cmd_predict(args: argparse.Namespace) -> int:
 
     result = predict(args.run, args.store, args.domain, args.into, checkpoint=args.checkpoint,
                      batch=args.batch, device=args.device,
-                     size=args.size, overwrite=args.overwrite, progress=not args.no_progress)
+                     size=args.size, overwrite=args.overwrite, progress=not args.no_progress,
+                     scheduler=args.scheduler)
     a = result.attrs
     print(f"wrote layer {result.name} of {args.domain} ({len(result.domain)} frames, "
           f"{a['unit']}, checkpoint {a['checkpoint']} step {a['step']})")

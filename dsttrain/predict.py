@@ -114,11 +114,20 @@ def predict(
     overwrite: bool = False,
     progress: bool = True,
     on_frames: Callable[[int], None] | None = None,
+    scheduler: Any = None,
 ) -> PredictResult:
     """Write layer ``pred/<into>`` of ``domain`` from the run's checkpoint (see the module
-    docstring); ``size`` overrides the network input size (default: the run's)."""
+    docstring); ``size`` overrides the network input size (default: the run's).
+
+    ``scheduler`` (``local:N``, ``tcp://HOST:PORT`` or a ``distributed.Client``): one Dask
+    task per shard; each worker process loads the checkpoint once and runs on ``device``
+    (the run folder must be readable there); this process takes the lease and commits."""
     if batch < 1:
         raise UsageError(f"--batch {batch}: expected a positive number of frames")
+    if scheduler is not None:  # a bad flag or a missing Dask fails before the store changes
+        from dstdata.scheduler import resolve
+
+        scheduler = resolve(scheduler)
     name = check_layer_name(into if into.startswith("pred/") else f"pred/{into}")
     dev = resolve_device(device)
     net, config, path, state = load_depth_net(run, checkpoint)
@@ -146,15 +155,7 @@ def predict(
     }
 
     def compute(rng: range) -> NDArray[np.float16]:
-        block = np.zeros((len(rng), hc, wc), dtype=np.float16)
-        for start in range(0, len(rng), batch):
-            ids = list(rng)[start : start + batch]
-            images = np.stack([np.asarray(dom.read("image", i)) for i in ids])
-            depth = predict_images(net, images, net_size, device=dev, max_depth=max_depth)
-            for j, i in enumerate(ids):
-                depth[j][~_valid(dom, i)] = 0.0
-            block[start : start + len(ids)] = depth.astype(np.float16)
-        return block
+        return _predict_block(net, dom, rng, batch, net_size, dev, max_depth)
 
     bar: Any = None
     tick = on_frames
@@ -170,9 +171,93 @@ def predict(
                 on_frames(n)
 
     try:
-        out = write_layer(dom, name, np.float16, compute, attrs=attrs, overwrite=overwrite,
-                          progress=tick)
+        if scheduler is None:
+            out = write_layer(dom, name, np.float16, compute, attrs=attrs,
+                              overwrite=overwrite, progress=tick)
+        else:
+            out = _predict_on_dask(scheduler, dom, name, attrs, overwrite, tick, _PredictTask(
+                str(run), checkpoint, device, dom.store.url, dom.name, name, {}, 0, batch,
+                (int(net_size[0]), int(net_size[1])), max_depth))
     finally:
         if bar is not None:
             bar.close()
     return PredictResult(out, name, out.layer_info(name)["attrs"])
+
+
+def _predict_block(net: DepthNet, dom: Domain, rng: range, batch: int,
+                   net_size: tuple[int, int], dev: torch.device, max_depth: float | None,
+                   ) -> NDArray[np.float16]:
+    """The layer's frames ``rng`` ``(len(rng), Hc, Wc)`` float16, in runs of ``batch``."""
+    wc, hc = dom.canvas_size
+    block = np.zeros((len(rng), hc, wc), dtype=np.float16)
+    for start in range(0, len(rng), batch):
+        ids = list(rng)[start : start + batch]
+        images = np.stack([np.asarray(dom.read("image", i)) for i in ids])
+        depth = predict_images(net, images, net_size, device=dev, max_depth=max_depth)
+        for j, i in enumerate(ids):
+            depth[j][~_valid(dom, i)] = 0.0
+        block[start : start + len(ids)] = depth.astype(np.float16)
+    return block
+
+
+# -- on Dask workers -----------------------------------------------------------------------
+@dataclass(frozen=True)
+class _PredictTask:
+    """One shard of a ``--scheduler`` run (picklable)."""
+
+    run: str
+    checkpoint: str
+    device: str
+    url: str
+    domain: str
+    name: str
+    plan: dict[str, Any]
+    shard: int
+    batch: int
+    size: tuple[int, int]
+    max_depth: float | None
+
+
+#: per worker process: (run, checkpoint file, its mtime and size, device) → network
+_NETS: dict[tuple[str, str, int, int, str], DepthNet] = {}
+
+
+def _worker_net(task: _PredictTask) -> tuple[DepthNet, torch.device]:
+    dev = resolve_device(task.device)
+    path = resolve_checkpoint(task.run, task.checkpoint)
+    st = os.stat(path)
+    key = (str(Path(task.run).resolve()), str(path), st.st_mtime_ns, st.st_size, str(dev))
+    if key not in _NETS:
+        _NETS.clear()  # one network per worker process at a time
+        net, _, _, _ = load_depth_net(task.run, task.checkpoint)
+        _NETS[key] = net.to(dev)
+    return _NETS[key], dev
+
+
+def _predict_shard(task: _PredictTask) -> int:
+    """On a worker: compute and write shard ``task.shard`` (no lease: the driver holds it);
+    returns its number of frames."""
+    from dstdata.store.layers import LayerWriter
+
+    net, dev = _worker_net(task)
+    dom = open_store(task.url).domain(task.domain)
+    writer = LayerWriter(dom, task.name, task.plan, done=False)
+    rng = writer.shard_range(task.shard)
+    writer.write_shard(task.shard,
+                       _predict_block(net, dom, rng, task.batch, task.size, dev, task.max_depth))
+    return len(rng)
+
+
+def _predict_on_dask(scheduler: Any, dom: Domain, name: str, attrs: dict[str, Any],
+                     overwrite: bool, tick: Callable[[int], None] | None,
+                     template: _PredictTask) -> Domain:
+    from dataclasses import replace
+
+    from dstdata.scheduler import map_tasks
+
+    writer = dom.layer_writer(name, np.float16, attrs=attrs, overwrite=overwrite)
+    tasks = [replace(template, plan=writer.plan, shard=k) for k in writer.pending_shards()]
+    for _ in map_tasks(scheduler, _predict_shard, tasks, progress=tick, count=lambda n: n,
+                       name=f"predict-{dom.name}"):
+        pass
+    return writer.commit()

@@ -4,6 +4,7 @@ change nothing once the command is rerun."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -271,3 +272,137 @@ def test_scheduler_flag_and_errors(tmp_path: Path) -> None:
     assert exit_.value.code == 2
     with pytest.raises(UsageError, match="not both"):
         ingest(FakeSource(4), store, "f", workers=2, scheduler="local:1")
+
+
+# -- layer commands: segment, masks, dsttrain predict -------------------------------------
+def _layer_store(path: Path) -> Any:
+    """Domain ``d``: 7 frames 48×24 (W×H), frame 2 is 40×20 (canvas padding); shards of 3;
+    a ``valid`` array that blanks the first 4 columns; pred/sup and pred/unsup depths, the
+    unsup one halved on every pixel whose image is red-dominant (a "moving" thing)."""
+    import numpy as np
+
+    from dstdata.store import spec_for_frames, write_frames
+    from dstdata.store.layers import write_layer
+    from dstdata.testing import make_frame, make_frames
+    from dstdata.types import Intrinsics
+
+    frames = make_frames(7, size=(48, 24))
+    k = frames[0].intrinsics
+    frames[2] = make_frame(2, size=(40, 20), intrinsics=Intrinsics(k.fx, k.fy, k.cx, k.cy,
+                                                                   40, 20))
+    out = []
+    for f in frames:
+        h, w = f.image.shape[:2]
+        valid = np.ones((h, w), np.uint8)
+        valid[:, :4] = 0
+        out.append(dataclasses.replace(f, extra={"valid": valid}))
+    store = create_store(path)
+    write_frames(store, "d", out, spec=spec_for_frames(out, shard_frames=3))
+    d = store.domain("d")
+    w_c, h_c = d.canvas_size
+    rng = np.random.default_rng(1)
+    sup = rng.uniform(5, 50, (len(d), h_c, w_c)).astype(np.float16)
+    red = np.stack([d.read("image", i)[..., 0] > 128 for i in range(len(d))])
+    unsup = (sup * np.where(red, 0.5, 1.0) * rng.uniform(0.98, 1.02, sup.shape)
+             ).astype(np.float16)
+    for name, planes in (("pred/sup", sup), ("pred/unsup", unsup)):
+        d = write_layer(d, name, np.float16, lambda r, p=planes: p[r.start:r.stop],
+                        attrs={"test": name})
+    return store
+
+
+@pytest.fixture(scope="module")
+def seg_card(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    import numpy as np
+
+    sys.path.insert(0, str(Path(__file__).with_name("segment")))
+    try:
+        from models import conv_logits_model, write_card  # type: ignore[import-not-found]
+    finally:
+        sys.path.pop(0)
+    tmp = tmp_path_factory.mktemp("card")
+    model = conv_logits_model(tmp / "m.onnx", np.eye(3))
+    card: Path = write_card(tmp / "card.json", model, classes=["road", "car", "sky"],
+                            map={"road": 0, "car": 13, "sky": 10})
+    return card
+
+
+def test_segment_and_masks_equal_the_single_process_run(tmp_path: Path, cluster: Any,
+                                                        seg_card: Path) -> None:
+    """An ONNX card (each worker process opens its own session) with component instances
+    (their per-shard class lists staged by the tasks), then motion masks from those layers:
+    both stores equal file for file — arrays, sidecars (checksums, reports), manifest."""
+    from dstdata.motion import MaskParams, motion_masks
+    from dstdata.segment import segment_domain
+
+    params = MaskParams(min_road_px=10, min_vehicle_px=5)
+    stores = {"ref": _layer_store(tmp_path / "ref"), "dask": _layer_store(tmp_path / "dask")}
+    done: list[int] = []
+    for key, store in stores.items():
+        sched = cluster.scheduler_address if key == "dask" else None
+        res = segment_domain(store.domain("d"), model=seg_card, instances="components",
+                             scheduler=sched, progress=done.append if sched else None)
+        assert res.written == ("seg/semantic", "seg/instance") and res.instances
+    assert sorted(done) == [1, 3, 3]  # one step per completed task: shards of 3, 3, 1
+    assert_same_store(tmp_path / "ref", tmp_path / "dask")
+    for key, store in stores.items():
+        sched = cluster.scheduler_address if key == "dask" else None
+        m = motion_masks(open_store(store.url).domain("d"), unsup="pred/unsup", sup="pred/sup",
+                         params=params, scheduler=sched)
+        assert m.report["flagged_total"] > 0 and not m.unchanged
+    assert_same_store(tmp_path / "ref", tmp_path / "dask")
+    assert validate_store(str(tmp_path / "dask"), deep=True) == []
+    # already committed: the dask run does nothing and says so
+    again = motion_masks(open_store(tmp_path / "dask").domain("d"), unsup="pred/unsup",
+                         sup="pred/sup", params=params, scheduler=cluster.scheduler_address)
+    assert again.unchanged
+    assert_same_store(tmp_path / "ref", tmp_path / "dask")
+
+
+def test_predict_equals_the_single_process_run(tmp_path: Path, cluster: Any) -> None:
+    """Each worker loads the checkpoint once; the layer equals an in-process predict (the
+    driver's torch here uses one thread, as the workers do)."""
+    import torch
+
+    from dsttrain.config import TrainConfig
+    from dsttrain.predict import predict
+    from dsttrain.train import train
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        stores = {k: _layer_store(tmp_path / k) for k in ("ref", "dask")}
+        run = tmp_path / "run"
+        train(TrainConfig(store=stores["ref"].url, domains=("d",), mode="sup", out=str(run),
+                          steps=1, batch=2, size=(64, 64)), progress=False)
+        for key, store in stores.items():
+            sched = cluster.scheduler_address if key == "dask" else None
+            predict(run, store.url, "d", "net", batch=2, progress=False, scheduler=sched)
+    finally:
+        torch.set_num_threads(threads)
+    assert_same_store(tmp_path / "ref", tmp_path / "dask")
+    d = open_store(tmp_path / "dask").domain("d")
+    assert d.read("pred/net", 0).any()
+
+
+def test_layer_commands_refuse_a_bad_scheduler_before_writing(tmp_path: Path,
+                                                              seg_card: Path) -> None:
+    from dstdata.cli import main
+    from dstdata.segment import segment_domain
+
+    store = _layer_store(tmp_path / "s")
+    with pytest.raises(UsageError, match="not both"):
+        segment_domain(store.domain("d"), model=seg_card, workers=2, scheduler="local:1")
+    for argv in (["segment", str(tmp_path / "s"), "--domain", "d", "--from-labels"],
+                 ["masks", str(tmp_path / "s"), "--domain", "d", "--unsup", "pred/unsup",
+                  "--sup", "pred/sup"]):
+        with pytest.raises(SystemExit) as exit_:
+            main([*argv, "--scheduler", "local:0"])
+        assert exit_.value.code == 2
+    from dsttrain.cli import main as train_main
+
+    with pytest.raises(SystemExit) as exit_:
+        train_main(["predict", str(tmp_path / "run"), str(tmp_path / "s"), "--domain", "d",
+                    "--into", "x", "--scheduler", "http://nope"])
+    assert exit_.value.code == 2
+    assert open_store(tmp_path / "s").domain("d").layers == ("pred/sup", "pred/unsup")

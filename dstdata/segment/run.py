@@ -241,12 +241,16 @@ def segment_domain(
     workers: int = 0,
     overwrite: bool = False,
     progress: Callable[[int], None] | None = None,
+    scheduler: Any = None,
 ) -> SegmentResult:
     """Write ``seg/semantic`` (and ``seg/instance`` when it has a source) of ``domain``.
 
     ``model``: semantic card; or ``from_labels``: copy the domain's ``semantic`` (and
     ``instance``) arrays.  ``instance_model``: instance card; ``instances="components"``:
-    connected components of the vehicle classes.  See the module docstring."""
+    connected components of the vehicle classes.  ``scheduler`` (``local:N``,
+    ``tcp://HOST:PORT`` or a ``distributed.Client``): one Dask task per shard, each worker
+    process keeping one ONNX session per card; this process takes the leases and commits.
+    See the module docstring."""
     if (model is None) == (not from_labels):
         raise UsageError("pass exactly one of --model CARD.json and --from-labels")
     if instance_model is not None and instances is not None:
@@ -257,6 +261,12 @@ def segment_domain(
         raise UsageError(f"--batch {batch}: expected an integer >= 1")
     if workers < 0:
         raise UsageError(f"--workers {workers}: expected an integer >= 0")
+    if scheduler is not None:  # a bad flag or a missing Dask fails before the store changes
+        from dstdata.scheduler import resolve
+
+        if workers > 1:
+            raise UsageError("give workers (--workers) or a scheduler (--scheduler), not both")
+        scheduler = resolve(scheduler)
     providers_for(device)  # a clear error before anything else when cuda is not offered
     if from_labels and "semantic" not in domain.array_names:
         raise UsageError(f"domain {domain.name!r} has no semantic array to copy (arrays "
@@ -294,11 +304,11 @@ def segment_domain(
                 release_lease(domain.store.location, LAYER_STAGING, domain.name, "seg",
                               "semantic")
             raise
-    return _write(engine, job, writers, workers, progress)
+    return _write(engine, job, writers, workers, progress, scheduler)
 
 
 def _write(engine: _Engine, job: _Job, writers: list[Any], workers: int,
-           progress: Callable[[int], None] | None) -> SegmentResult:
+           progress: Callable[[int], None] | None, scheduler: Any = None) -> SegmentResult:
     domain = engine.domain
     loc = domain.store.location
     pending = [set(w.pending_shards()) for w in writers]
@@ -315,7 +325,18 @@ def _write(engine: _Engine, job: _Job, writers: list[Any], workers: int,
         if progress is not None:
             progress(len(writers[0].shard_range(shard)))
 
-    if workers > 1 and len(ranges) > 1:
+    if scheduler is not None:
+        from dstdata.scheduler import map_tasks
+
+        engine.sem = engine.inst = None  # the workers open their own sessions
+        plans = [None if w.done else w.plan for w in writers]
+        tasks = [_SegTask(replace(job, threads=1), shard, tuple(
+            plan if plan is not None and shard in pend else None
+            for plan, pend in zip(plans, pending, strict=True))) for shard in shards]
+        for _ in map_tasks(scheduler, _segment_shard, tasks, progress=progress,
+                           count=lambda n: n, name=f"segment-{domain.name}"):
+            pass
+    elif workers > 1 and len(ranges) > 1:
         threads = max(1, (os.cpu_count() or 1) // workers)
         wjob = replace(job, threads=threads)
         engine.sem = engine.inst = None  # the parent's sessions are not needed any more
@@ -352,3 +373,56 @@ def _write(engine: _Engine, job: _Job, writers: list[Any], workers: int,
         instances_total = int(report["instances"]) if report else None
         (written if pending[1] else unchanged).append(INSTANCE)
     return SegmentResult(fresh, tuple(written), tuple(unchanged), instances_total)
+
+
+# -- on Dask workers -----------------------------------------------------------------------
+@dataclass(frozen=True)
+class _SegTask:
+    """One shard of a ``--scheduler`` run (picklable): the job, the shard, and the plan of
+    each layer (semantic, instance) that still needs this shard (None: already written)."""
+
+    job: _Job
+    shard: int
+    plans: tuple[dict[str, Any] | None, ...]
+
+
+#: per worker process: (card path, card sha256, model mtime and size, device, threads) →
+#: its ONNX Runtime session, opened by the first task that needs it
+_SESSIONS: dict[tuple[str, str, int, int, str, int], Segmenter] = {}
+
+
+def _session(path: str, device: str, threads: int) -> Segmenter:
+    card = load_card(path)
+    st = os.stat(card.model_path)
+    key = (str(card.path), card.sha256, st.st_mtime_ns, st.st_size, device, threads)
+    if key not in _SESSIONS:
+        _SESSIONS[key] = open_session(card, device, threads=threads)
+    return _SESSIONS[key]
+
+
+def _segment_shard(task: _SegTask) -> int:
+    """On a worker: compute one shard and write it into each layer that needs it (for
+    ``seg/instance`` its class list is staged first, as in-process); no lease (the driver
+    holds them).  Returns the shard's number of frames."""
+    from dstdata.store.layers import LayerWriter
+
+    job = task.job
+    domain = open_store(job.url).domain(job.domain)
+    engine = _Engine(replace(job, model=None, instance_model=None), domain)  # opens none
+    engine.job = job  # the sessions: this process's cached ones
+    if job.model is not None:
+        engine.sem = _session(job.model, job.device, job.threads)
+    if job.instance_model is not None:
+        engine.inst = _session(job.instance_model, job.device, job.threads)
+    names = (SEMANTIC, INSTANCE)[: len(task.plans)]
+    writers = {name: LayerWriter(domain, name, plan, done=False)
+               for name, plan in zip(names, task.plans, strict=True) if plan is not None}
+    rng = next(iter(writers.values())).shard_range(task.shard)
+    sem, inst, classes = engine.compute(rng)
+    if SEMANTIC in writers:
+        writers[SEMANTIC].write_shard(task.shard, sem)
+    if INSTANCE in writers and inst is not None:
+        domain.store.location.write_atomic(json.dumps(classes).encode(),
+                                           *_classes_parts(domain.name, task.shard))
+        writers[INSTANCE].write_shard(task.shard, inst)
+    return len(rng)
