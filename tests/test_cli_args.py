@@ -169,6 +169,7 @@ MATRIX: dict[str, Entry] = {
         "{store} --domain d --unsup pred/a --sup pred/b",
         [
             ("{store} --domain d --unsup pred/a --sup pred/b --C -1", "--C"),
+            ("{store} --domain d --unsup pred/a --sup pred/b --scheduler bogus", "--scheduler"),
             ("{store} --domain d --unsup pred/a --sup pred/b", "--instance"),
             ("{store} --domain d --unsup pred/a --sup pred/b --out bad", "bad"),
             ("{store} --domain nope --unsup pred/a --sup pred/b", "nope"),
@@ -179,6 +180,7 @@ MATRIX: dict[str, Entry] = {
         "{store} --domain d --from-labels",
         [
             ("{store} --domain d --model {missing}", "{missing}"),
+            ("{store} --domain d --from-labels --scheduler local:0", "--scheduler"),
             ("{store} --domain d --model {file}", "{file}"),
             ("{store} --domain nope --from-labels", "nope"),
             ("{nostore} --domain d --from-labels", "{nostore}"),
@@ -250,6 +252,7 @@ MATRIX: dict[str, Entry] = {
         [
             ("{missing} {store} --domain d --into x", "{missing}"),
             ("{missing} {store} --domain d --into a/b", "a/b"),
+            ("{missing} {store} --domain d --into x --scheduler bogus", "--scheduler"),
         ],
     ),
     "dsttrain train-seg": Entry(
