@@ -164,7 +164,8 @@ def test_the_recipe_end_to_end_on_the_synthetic_world(tmp_path: Path) -> None:
     store = write_demo_store(tmp_path, frames=4)
     data = tomllib.loads(demo_config(store, steps=6))
     data["run"]["progress"] = False
-    data["train"].update(batch=2, checkpoint_every=1)
+    # the smallest nets that exercise every stage (CI time): 64×96 input, MobileNetV2 pose
+    data["train"].update(batch=2, checkpoint_every=1, size=[64, 96], pose_encoder="mobilenetv2")
     data["fit_scale"].update(method="origin")  # a 6-step net is too flat for pairwise slopes
     data["masks"].update(min_road_px=20)
 
