@@ -12,7 +12,7 @@ more than :data:`TRAVEL_TOL_DEG`), ``geometry-fit`` (warning: no road plane foun
 
 from __future__ import annotations
 
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
@@ -25,6 +25,7 @@ from dstdata.geometry_check import (
 )
 from dstdata.store.store import Domain
 from dstdata.types import Intrinsics
+from dstdata.validate_layers import FindingSink
 
 __all__ = ["HEIGHT_RTOL", "MAX_FRAMES", "MIN_TRAVEL_M", "TRAVEL_TOL_DEG", "check_geometry"]
 
@@ -39,18 +40,6 @@ MIN_TRAVEL_M = 0.3
 MAX_FRAMES = 64
 
 
-class _Adds(Protocol):
-    def add(
-        self,
-        check: str,
-        index: int | None,
-        field: str,
-        value: Any,
-        expected: str,
-        *,
-        fix: str = "",
-        severity: str = "error",
-    ) -> None: ...
 
 
 def _pose(value: Any) -> np.ndarray | None:
@@ -73,7 +62,7 @@ def _spread(x: np.ndarray) -> float:
 
 
 def check_geometry(
-    ctx: _Adds,
+    ctx: FindingSink,
     d: Domain,
     c: dict[str, np.ndarray],
     *,

@@ -17,12 +17,14 @@ from dstdata.store.layers import ALLOWED_DTYPE_KINDS, LAYER_NAME, layer_kind
 from dstdata.store.rows import frame_checksum
 from dstdata.store.store import MANIFEST, Domain
 
-__all__ = ["check_layers"]
+__all__ = ["FindingSink", "check_layers"]
 
 _REQUIRED = ("dtype", "shape", "codec", "attrs", "sidecar", "sidecar_sha256")
 
 
-class _Adds(Protocol):
+class FindingSink(Protocol):
+    """What the checks add findings to (``validate``'s context; see ``Finding``)."""
+
     def add(
         self,
         check: str,
@@ -36,13 +38,13 @@ class _Adds(Protocol):
     ) -> None: ...
 
 
-def check_layers(ctx: _Adds, d: Domain, *, deep: bool) -> None:
+def check_layers(ctx: FindingSink, d: Domain, *, deep: bool) -> None:
     """Add a finding to ``ctx`` for each problem of each layer of ``d``."""
     for name in d.layers:
         _check_layer(ctx, d, name, deep=deep)
 
 
-def _check_layer(ctx: _Adds, d: Domain, name: str, *, deep: bool) -> None:
+def _check_layer(ctx: FindingSink, d: Domain, name: str, *, deep: bool) -> None:
     entry = d.entry["layers"][name]
     fix = (
         f"rewrite it (the command that made it, with --overwrite) or remove it (dstdata "
@@ -125,7 +127,9 @@ def _check_layer(ctx: _Adds, d: Domain, name: str, *, deep: bool) -> None:
                     )
 
 
-def _sidecar_checksums(ctx: _Adds, d: Domain, name: str, entry: dict[str, Any]) -> list[str] | None:
+def _sidecar_checksums(
+    ctx: FindingSink, d: Domain, name: str, entry: dict[str, Any]
+) -> list[str] | None:
     loc = d.store.location
     path = entry["sidecar"]
     if not loc.exists(path):
