@@ -24,7 +24,7 @@ from dstdata.errors import UsageError
 from dstdata.fov import METHODS, adjust_frame
 from dstdata.store import Domain, DomainSpec, DomainWriter, Store, open_store
 from dstdata.store.damage import read_block, shard_file
-from dstdata.store.rows import row_intrinsics, row_pose
+from dstdata.store.rows import row_frame, row_intrinsics
 from dstdata.store.writer import ShardPipeline
 from dstdata.types import Frame, Intrinsics
 
@@ -117,33 +117,9 @@ def _read_frames(source: Domain, indices: Sequence[int]) -> list[Frame]:
             return [source.read_frame(i) for i in indices]
         blocks[name] = block
     rows = source.frames.slice(lo, hi - lo).to_pylist()
-    return [_frame_of(row, {n: b[j] for n, b in blocks.items()}) for j, row in enumerate(rows)]
+    return [row_frame(row, {n: b[j] for n, b in blocks.items()}) for j, row in enumerate(rows)]
 
 
-def _frame_of(row: dict[str, Any], planes: dict[str, Any]) -> Frame:
-    """The :class:`Frame` of table ``row`` and its whole-canvas planes, as
-    :meth:`Domain.read_frame` builds it."""
-    k = row_intrinsics(row)
-    p = {n: v[: k.height, : k.width] for n, v in planes.items()}
-    return Frame(
-        image=p["image"],
-        intrinsics=k,
-        dataset=row["dataset"],
-        sequence=row["sequence"],
-        frame_key=row["frame_key"],
-        camera=row["camera"],
-        timestamp_us=row["timestamp_us"],
-        depth=p.get("depth") if row["depth_kind"] != "none" else None,
-        depth_kind=row["depth_kind"],
-        semantic=p.get("semantic"),
-        instance=p.get("instance"),
-        motion=p.get("motion"),
-        world_T_camera=row_pose(row),
-        camera_height_m=row["camera_height_m"],
-        split=row["split"],
-        source_files=tuple(row["source_files"]),
-        extra={"valid": p["valid"]} if "valid" in p else {},
-    )
 
 
 def _adjusted(

@@ -101,3 +101,29 @@ def row_pose(row: Mapping[str, Any]) -> Pose | None:
 
 def rows_table(rows: Sequence[Mapping[str, Any]], schema: pa.Schema) -> pa.Table:
     return pa.Table.from_pylist(list(rows), schema=schema)
+
+
+def row_frame(row: Mapping[str, Any], planes: Mapping[str, NDArray[Any]]) -> Frame:
+    """The :class:`Frame` of table ``row`` and its whole-canvas ``planes`` (array name → plane),
+    each plane cropped to the frame's real size; ``valid`` goes to ``extra``."""
+    k = row_intrinsics(row)
+    p = {n: v[: k.height, : k.width] for n, v in planes.items()}
+    return Frame(
+        image=p["image"],
+        intrinsics=k,
+        dataset=row["dataset"],
+        sequence=row["sequence"],
+        frame_key=row["frame_key"],
+        camera=row["camera"],
+        timestamp_us=row["timestamp_us"],
+        depth=p.get("depth") if row["depth_kind"] != "none" else None,
+        depth_kind=row["depth_kind"],
+        semantic=p.get("semantic"),
+        instance=p.get("instance"),
+        motion=p.get("motion"),
+        world_T_camera=row_pose(row),
+        camera_height_m=row["camera_height_m"],
+        split=row["split"],
+        source_files=tuple(row["source_files"]),
+        extra={"valid": p["valid"]} if "valid" in p else {},
+    )

@@ -31,7 +31,7 @@ from dstdata.errors import (
 from dstdata.store._fs import StoreLocation
 from dstdata.store.damage import load_table, read_plane
 from dstdata.store.lock import check_staging_free, clear_staging, store_lock
-from dstdata.store.rows import row_intrinsics, row_pose
+from dstdata.store.rows import row_frame, row_intrinsics
 from dstdata.store.schema import FORMAT_NAME, FORMAT_VERSION, parse_format_version
 from dstdata.types import Frame, Intrinsics
 
@@ -383,29 +383,7 @@ class Domain:
 
     def read_frame(self, index: int) -> Frame:
         """Frame ``index`` rebuilt as a :class:`Frame`, cropped to its real size."""
-        row = self.row(index)
-        k = row_intrinsics(row)
-        planes = {n: self.read(n, index)[: k.height, : k.width] for n in self.array_names}
-        depth = planes.get("depth")
-        return Frame(
-            image=planes["image"],
-            intrinsics=k,
-            dataset=row["dataset"],
-            sequence=row["sequence"],
-            frame_key=row["frame_key"],
-            camera=row["camera"],
-            timestamp_us=row["timestamp_us"],
-            depth=depth if row["depth_kind"] != "none" else None,
-            depth_kind=row["depth_kind"],
-            semantic=planes.get("semantic"),
-            instance=planes.get("instance"),
-            motion=planes.get("motion"),
-            world_T_camera=row_pose(row),
-            camera_height_m=row["camera_height_m"],
-            split=row["split"],
-            source_files=tuple(row["source_files"]),
-            extra={"valid": planes["valid"]} if "valid" in planes else {},
-        )
+        return row_frame(self.row(index), {n: self.read(n, index) for n in self.array_names})
 
     # -- layers (see dstdata.store.layers) ----------------------------------------------
     @property
