@@ -48,7 +48,12 @@ def pool() -> ThreadPoolExecutor:
     return _POOL
 
 
-def _chain(arr: Any) -> tuple[ShardingCodec, BytesCodec, tuple[Any, ...]] | None:
+def codec_chain(
+    arr: Any, sync_method: str = "_encode_sync"
+) -> tuple[ShardingCodec, BytesCodec, tuple[Any, ...]] | None:
+    """``(sharding, bytes codec, bytes→bytes codecs)`` of a sharded array whose inner chain
+    this module (``_encode_sync``) or the direct reader (``_decode_sync``) can run; ``None``
+    for any other layout (the callers then go through zarr)."""
     codecs = arr.metadata.codecs
     if len(codecs) != 1 or not isinstance(codecs[0], ShardingCodec):
         return None
@@ -57,14 +62,14 @@ def _chain(arr: Any) -> tuple[ShardingCodec, BytesCodec, tuple[Any, ...]] | None
     if not inner or not isinstance(inner[0], BytesCodec):
         return None
     rest = inner[1:]
-    if not all(isinstance(c, BytesBytesCodec) and hasattr(c, "_encode_sync") for c in rest):
+    if not all(isinstance(c, BytesBytesCodec) and hasattr(c, sync_method) for c in rest):
         return None
     return sharding, inner[0], tuple(rest)
 
 
 def supported(arr: Any) -> bool:
     """True when ``arr`` is sharded with one frame per chunk and the codecs this handles."""
-    chain = _chain(arr)
+    chain = codec_chain(arr)
     if chain is None or not hasattr(chain[0], "_encode_shard_dict"):
         return False
     inner_chunk = tuple(chain[0].chunk_shape)
@@ -77,7 +82,7 @@ def encode_shard(
     """Start encoding ``planes`` (frames ``shard·S …`` of ``arr``, each one full chunk) as
     shard ``shard``; returns a function that waits for the chunks and gives the shard's
     bytes as a zarr ``Buffer``.  ``run`` submits a call to the thread pool."""
-    chain = _chain(arr)
+    chain = codec_chain(arr)
     if chain is None:
         raise TypeError(f"array {arr.path}: codec chain not supported")
     sharding, to_bytes, compressors = chain

@@ -31,11 +31,12 @@ from typing import Any
 import google_crc32c
 import numpy as np
 from numpy.typing import NDArray
-from zarr.abc.codec import BytesBytesCodec
 from zarr.codecs import BytesCodec, Crc32cCodec, ShardingCodec
 from zarr.codecs.sharding import ShardingCodecIndexLocation
 from zarr.core.array_spec import ArrayConfig
 from zarr.core.buffer import default_buffer_prototype
+
+from dstdata.store._shardenc import codec_chain
 
 __all__ = ["ShardReadError", "ShardReader", "supported"]
 
@@ -49,16 +50,10 @@ class ShardReadError(Exception):
 
 
 def _chain(arr: Any) -> tuple[ShardingCodec, BytesCodec, tuple[Any, ...]] | None:
-    codecs = arr.metadata.codecs
-    if len(codecs) != 1 or not isinstance(codecs[0], ShardingCodec):
+    chain = codec_chain(arr, "_decode_sync")
+    if chain is None:
         return None
-    sharding = codecs[0]
-    inner = tuple(sharding.codecs)
-    if not inner or not isinstance(inner[0], BytesCodec):
-        return None
-    rest = inner[1:]
-    if not all(isinstance(c, BytesBytesCodec) and hasattr(c, "_decode_sync") for c in rest):
-        return None
+    sharding = chain[0]
     index = tuple(sharding.index_codecs)
     if (
         len(index) != 2
@@ -68,7 +63,7 @@ def _chain(arr: Any) -> tuple[ShardingCodec, BytesCodec, tuple[Any, ...]] | None
         or sharding.index_location != ShardingCodecIndexLocation.end
     ):
         return None
-    return sharding, inner[0], rest
+    return chain
 
 
 def supported(arr: Any) -> bool:
