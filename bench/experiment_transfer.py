@@ -12,8 +12,8 @@ Per arm: G fitted on the source test split, the target's oracle G, their ratio, 
 target test split AbsRel with the transferred G, AbsRel_norm and scale_ratio.  The paper's
 supplement reports target AbsRel 0.423 (A) and 0.847 (B) against 0.084 for the method.
 
-    python bench/experiment_transfer.py --out /tmp/transfer [--steps 120] [--frames 16] \
-        [--arms fov,naive-crop,naive-resize] [--fit pairwise|origin]
+    python bench/experiment_transfer.py --out /tmp/transfer [--steps 200] [--sup-steps N] \
+        [--frames 16] [--arms fov,naive-crop,naive-resize] [--fit pairwise|origin]
 
 Writes ``OUT/results.json`` and prints the Markdown table (``docs/experiments.md``).  Reruns
 skip what is done (each arm is a resumable ``dsttrain run``).
@@ -35,8 +35,9 @@ from dsttrain.pipeline.config import parse_config
 ARMS = ("fov", "naive-crop", "naive-resize")
 
 
-def run_arm(out: Path, store: Path, method: str, steps: int, fit: str) -> dict[str, Any]:
-    data = tomllib.loads(demo_config(store, steps=steps))
+def run_arm(out: Path, store: Path, method: str, steps: int, sup_steps: int | None,
+            fit: str) -> dict[str, Any]:
+    data = tomllib.loads(demo_config(store, steps=steps, sup_steps=sup_steps))
     data["fit_scale"]["method"] = fit
     data["run"]["tag"] = f"transfer-{method}"
     data["run"]["progress"] = False
@@ -71,7 +72,10 @@ def table(results: dict[str, Any]) -> str:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", required=True, type=Path)
-    p.add_argument("--steps", type=int, default=120, help="steps of each training")
+    p.add_argument("--steps", type=int, default=200,
+                   help="steps of train-self and of train-self-masked (a fine-tune of it)")
+    p.add_argument("--sup-steps", type=int, default=None,
+                   help="steps of train-sup (default: half of --steps; only the masks use it)")
     p.add_argument("--frames", type=int, default=16, help="frames per sequence (3 sequences)")
     p.add_argument("--arms", default=",".join(ARMS))
     p.add_argument("--fit", choices=["pairwise", "origin"], default="pairwise",
@@ -81,10 +85,11 @@ def main() -> None:
     store = write_demo_store(args.out, frames=args.frames)
     results = {}
     for arm in args.arms.split(","):
-        results[arm] = run_arm(args.out, store, arm, args.steps, args.fit)
+        results[arm] = run_arm(args.out, store, arm, args.steps, args.sup_steps, args.fit)
         print(f"{arm}: {results[arm]['seconds']:.0f} s", flush=True)
     (args.out / "results.json").write_text(json.dumps(
-        {"steps": args.steps, "frames": args.frames, "fit": args.fit, "arms": results},
+        {"steps": args.steps, "sup_steps": args.sup_steps, "frames": args.frames,
+         "fit": args.fit, "arms": results},
         indent=2) + "\n")
     print(table(results))
 

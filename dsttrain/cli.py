@@ -360,6 +360,8 @@ def _build_train(p: argparse.ArgumentParser) -> None:
                    help="torch.use_deterministic_algorithms(True)")
     p.add_argument("--checkpoint-every", type=positive_int, default=None, metavar="N",
                    help="also checkpoint every N steps")
+    p.add_argument("--init", default=None, type=existing_file, metavar="CHECKPOINT",
+                   help="start from this checkpoint's networks (a fine-tune; fresh Adam)")
     p.add_argument("--resume", action="store_true", help="continue RUN from its last.pt")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -392,6 +394,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         pose_weights=args.pose_weights, max_depth=args.max_depth, domain_weights=weights,
         augment=not args.no_augment, seed=args.seed, deterministic=args.deterministic,
         device=args.device, workers=args.workers, checkpoint_every=args.checkpoint_every,
+        init=args.init,
     )
     result = train(config, resume=args.resume, progress=not args.no_progress)
     if result.checkpoint is not None:  # rank 0

@@ -9,6 +9,9 @@ Schedule: Adam at ``lr`` for epochs ``[0, lr_drop_epoch)``, then ``lr · lr_drop
 and Monodepth2's 15 epochs at 1e-4 then 5 at 1e-5; Monodepth2's code drops one epoch early,
 this does not).  The length is ``steps`` optimiser steps when given, else ``epochs`` epochs of
 the mixed sampler (default 20).
+
+``init`` names a checkpoint file whose networks start the run (a fine-tune: Adam, schedule and
+step count start afresh); the depth net must match, the pose net is taken when both have one.
 """
 
 from __future__ import annotations
@@ -86,6 +89,7 @@ class TrainConfig:
     device: str = "cpu"
     workers: int = 0
     checkpoint_every: int | None = None
+    init: str | None = None
 
     def __post_init__(self) -> None:
         def bad(field: str, value: object, expected: str) -> InvalidValueError:

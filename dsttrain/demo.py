@@ -34,9 +34,13 @@ __all__ = ["DEMO_CONFIG", "DemoResult", "demo_config", "run_demo", "write_demo_s
 #: camera's aspect at an eighth.
 SOURCE_SIZE = (416, 128)
 TARGET_SIZE = (256, 160)
+#: the training canvas ``(W, H)`` both domains are adjusted onto (the target's field of view,
+#: its rig downscaled; DDAD's aspect within 4 %); the networks train at exactly this size.
+CANVAS = (160, 96)
+POSE_ENCODER = "mobilenetv2"  # half the step time of resnet18 on a CPU at this size
 FRAMES = 16  # per sequence
 SEQUENCES = 3  # the last one is the test split
-DEFAULT_STEPS = 40
+DEFAULT_STEPS = 60  # train-self, and train-self-masked (a fine-tune of it); train-sup: half
 
 DEMO_CONFIG = """\
 # dsttrain demo: the recipe on the synthetic world at a small size (docs/pipeline.md)
@@ -50,11 +54,12 @@ device = "{device}"
 
 [adjust]
 method = "fov"
-canvas = [{tw}, {th}]
+canvas = [{cw}, {ch}]
 
 [train]
-size = [{th}, {tw}]
+size = [{ch}, {cw}]
 batch = 4
+pose_encoder = "{pose}"
 lr = 2e-4
 lr_drop_epoch = 1000
 checkpoint_every = 20
@@ -63,10 +68,11 @@ checkpoint_every = 20
 steps = {steps}
 
 [train_sup]
-steps = {steps}
+steps = {sup_steps}
 
 [train_self_masked]
 steps = {steps}
+init = "train-self"
 
 [segment]
 labels = true
@@ -123,10 +129,14 @@ def write_demo_store(root: Path, *, frames: int = FRAMES, seed: int = 0) -> Path
     return root / "store"
 
 
-def demo_config(store: str | Path, *, steps: int = DEFAULT_STEPS, device: str = "cpu") -> str:
-    """:data:`DEMO_CONFIG` (TOML text) for ``store``."""
-    return DEMO_CONFIG.format(store=Path(store).as_posix(), device=device, tw=TARGET_SIZE[0],
-                              th=TARGET_SIZE[1], steps=steps)
+def demo_config(store: str | Path, *, steps: int = DEFAULT_STEPS, sup_steps: int | None = None,
+                device: str = "cpu") -> str:
+    """:data:`DEMO_CONFIG` (TOML text) for ``store``: ``steps`` for ``train-self`` and
+    ``train-self-masked``, ``sup_steps`` (default ``max(1, steps // 2)``; supervision learns
+    faster, and only the masks use it) for ``train-sup``."""
+    return DEMO_CONFIG.format(store=Path(store).as_posix(), device=device, cw=CANVAS[0],
+                              ch=CANVAS[1], pose=POSE_ENCODER, steps=steps,
+                              sup_steps=max(1, steps // 2) if sup_steps is None else sup_steps)
 
 
 def run_demo(out: str | Path, *, steps: int | None = None, overwrite: bool = False,

@@ -162,6 +162,22 @@ def load_model_state(model: DepthPoseModel, models: dict[str, Any], source: str)
         model.pose.load_state_dict(models["pose"])
 
 
+def init_networks(model: DepthPoseModel, path: str | os.PathLike[str]) -> None:
+    """Load the networks of checkpoint ``path`` into ``model`` (``TrainConfig.init``): the
+    depth net always (same encoder), the pose net when both have one (a ``sup`` checkpoint
+    starts a ``self`` run's depth only).  A mismatch is a :class:`UsageError` naming the
+    file."""
+    models = load_checkpoint(path)["models"]
+    try:
+        model.depth.load_state_dict(models["depth"])
+        if model.pose is not None and "pose" in models:
+            model.pose.load_state_dict(models["pose"])
+    except (KeyError, RuntimeError) as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise UsageError(f"init {path}: its networks do not fit this run's ({first}); use the "
+                         "same --encoder / --pose-encoder") from None
+
+
 # ----------------------------------------------------------------------------- processes
 
 
@@ -503,6 +519,10 @@ def _train(config: TrainConfig, *, resume: bool, progress: bool, info: DistInfo,
             log.info("resumed %s at step %d (epoch %d, batch %d)", run, step, epoch, consumed)
     else:
         sampler.set_epoch(0)
+        if config.init is not None:
+            init_networks(model, config.init)
+            if info.main:
+                log.info("%s starts from the networks of %s", run, config.init)
 
     net: nn.Module = model
     if info.distributed:

@@ -242,6 +242,7 @@ MATRIX: dict[str, Entry] = {
             (TRAIN + " --domain-weights 1,x", "--domain-weights"),
             (TRAIN + " --motion-layer masks/nope", "masks/nope"),
             (TRAIN + " --encoder-weights {missing}", "--encoder-weights"),
+            (TRAIN + " --init {missing}", "--init"),
             (TRAIN + " --epochs 2", "--epochs"),
             (TRAIN.replace("32x32", "100x64"), "--size"),
             (TRAIN.replace("--out {tmp}", "--out {file}"), "--out"),

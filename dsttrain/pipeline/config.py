@@ -98,14 +98,24 @@ class TrainSection:
 
 @dataclass(frozen=True)
 class LengthSection:
-    """``[train_self]``, ``[train_sup]``, ``[train_self_masked]``: each training's length."""
+    """``[train_self]``, ``[train_sup]``, ``[train_self_masked]``: each training's length;
+    ``init`` (``[train_self_masked]`` only): ``"train-self"`` or ``"train-sup"`` starts it from
+    that stage's final networks (a fine-tune) instead of from scratch."""
 
     steps: int | None = None
     epochs: int | None = None
+    init: str | None = None
 
     def __post_init__(self) -> None:
         if self.steps is not None and self.epochs is not None:
             raise InvalidValueError(f"steps = {self.steps} and epochs = {self.epochs}: give one")
+        if self.init not in (None, *INIT_STAGES):
+            raise InvalidValueError(f"init = {self.init!r}; expected one of {INIT_STAGES} "
+                                    "(or leave it out: from scratch)")
+
+
+#: the trainings ``[train_self_masked] init`` may start from (both run before it)
+INIT_STAGES = ("train-self", "train-sup")
 
 
 @dataclass(frozen=True)
@@ -190,6 +200,13 @@ class PipelineConfig:
     evaluate: EvaluateSection = field(default_factory=EvaluateSection)
     path: str = ""
     text: str = ""
+
+    def __post_init__(self) -> None:
+        for name in ("train_self", "train_sup"):
+            if getattr(self, name).init is not None:
+                raise InvalidValueError(f"{self.path or '<config>'}: [{name}] init = "
+                                        f"{getattr(self, name).init!r}; only "
+                                        "[train_self_masked] may start from another training")
 
     def sections(self) -> dict[str, dict[str, Any]]:
         """Every table as a dict, without :data:`EXECUTION_KEYS` (what the runner hashes)."""

@@ -143,6 +143,7 @@ def _train(ctx: StageContext, mode: str, domains: tuple[str, ...], length: Any,
         pose_encoder=t.pose_encoder, pose_weights=t.pose_weights, max_depth=t.max_depth,
         augment=t.augment, seed=cfg.run.seed, deterministic=t.deterministic,
         device=cfg.run.device, workers=t.workers, checkpoint_every=t.checkpoint_every,
+        init=None if length.init is None else str(resolve_checkpoint(ctx.run / length.init)),
     )
     resumed_from = None
     if resume:
@@ -157,7 +158,9 @@ def _train(ctx: StageContext, mode: str, domains: tuple[str, ...], length: Any,
     plot_losses(folder)
     path = resolve_checkpoint(folder, "last")
     return {"run": str(folder), "step": result.step, "checkpoint_sha256": _file_sha(path),
-            "resumed_from": resumed_from, "loss": result.last.get("loss")}
+            "resumed_from": resumed_from, "loss": result.last.get("loss"),
+            "init": None if config.init is None else {
+                "checkpoint": config.init, "sha256": _file_sha(Path(config.init))}}
 
 
 def train_self(ctx: StageContext) -> dict[str, Any]:

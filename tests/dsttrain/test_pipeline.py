@@ -122,6 +122,13 @@ def test_config_errors_name_the_key(tmp_path: Path) -> None:
                       "adjust": {"method": "naive"}})
     with pytest.raises(InvalidValueError, match="target"):
         parse_config({"run": {"store": "s", "source": "a"}})
+    run = {"store": "s", "source": "a", "target": "b"}
+    with pytest.raises(InvalidValueError, match=r"\[train_self_masked\].*init = 'predict'"):
+        parse_config({"run": run, "train_self_masked": {"init": "predict"}})
+    with pytest.raises(InvalidValueError, match=r"\[train_sup\] init = 'train-self'; only"):
+        parse_config({"run": run, "train_sup": {"init": "train-self"}})
+    assert parse_config({"run": run, "train_self_masked": {"init": "train-sup"}}
+                        ).train_self_masked.init == "train-sup"
     with pytest.raises(MissingFileError):
         load_config(tmp_path / "none.toml")
     bad = tmp_path / "bad.toml"
@@ -202,6 +209,10 @@ def test_the_recipe_end_to_end_on_the_synthetic_world(tmp_path: Path) -> None:
     assert rec["outputs"]["step"] == 6
     steps = [int(r.split(",")[0]) for r in log.read_text().splitlines()[1:]]
     assert steps == list(range(1, 7))
+    # the masked training is a fine-tune of train-self's final networks (the demo's config)
+    init = state["train-self-masked"]["outputs"]["init"]
+    assert init["sha256"] == rec["outputs"]["checkpoint_sha256"]
+    assert Path(init["checkpoint"]) == run / "train-self" / "checkpoints" / "last.pt"
     report = (run / "report.md").read_text()
     g = state["fit-scale"]["outputs"]["G_dscale"]
     assert f"{g:.4g}" in report and "| target_on_target |" in report

@@ -181,6 +181,46 @@ def test_resume_refuses_another_config(tmp_path: Path) -> None:
         train(replace(config, out=str(tmp_path / "nothing")), resume=True, progress=False)
 
 
+def test_init_starts_from_another_runs_networks(tmp_path: Path) -> None:
+    """``init``: a run starts from a checkpoint's networks (at lr 1e-12 its weights stay the
+    checkpoint's, not a fresh draw); a ``sup`` checkpoint starts a ``self`` run's depth net
+    only; another encoder is refused by name."""
+    store = tiny_store(tmp_path / "store")
+    train(tiny_config(store, tmp_path / "a", steps=2), progress=False)
+    a = _params(tmp_path / "a")
+    ckpt = str(tmp_path / "a" / "checkpoints" / "last.pt")
+    tuned = tiny_config(store, tmp_path / "b", steps=1, lr=1e-12, init=ckpt)
+    train(tuned, progress=False)
+    assert TrainConfig.load(tmp_path / "b").init == ckpt
+    b = _params(tmp_path / "b")
+    torch.manual_seed(tuned.seed)
+    drawn = build_model(tuned)  # the weights a run with this seed starts from
+    assert drawn.pose is not None
+    fresh = {f"{n}.{k}": v for n, sd in
+             (("depth", drawn.depth.state_dict()), ("pose", drawn.pose.state_dict()))
+             for k, v in sd.items()}
+    weights = [k for k in a if k.endswith(".weight")]
+    assert any(k.startswith("pose.") for k in weights)
+    assert all(torch.allclose(a[k], b[k], rtol=0, atol=1e-8) for k in weights)
+    # two Adam steps at 1e-4 move weights by ~1e-4: the trained ones are not a fresh draw
+    assert sum(not torch.allclose(a[k], fresh[k], rtol=0, atol=1e-6) for k in weights) \
+        > len(weights) // 2
+
+    train(tiny_config(store, tmp_path / "sup", mode="sup", steps=2), progress=False)
+    sup = _params(tmp_path / "sup")
+    train(tiny_config(store, tmp_path / "c", steps=1, lr=1e-12,
+                      init=str(tmp_path / "sup" / "checkpoints" / "last.pt")), progress=False)
+    c = _params(tmp_path / "c")
+    assert all(torch.allclose(sup[k], c[k], rtol=0, atol=1e-8) for k in weights
+               if k.startswith("depth."))
+    assert all(torch.allclose(fresh[k], c[k], rtol=0, atol=1e-8) for k in weights
+               if k.startswith("pose."))  # the sup checkpoint has no pose net: a fresh one
+
+    with pytest.raises(UsageError, match=r"init .*last\.pt: its networks do not fit"):
+        train(tiny_config(store, tmp_path / "d", steps=1, encoder="resnet18", init=ckpt),
+              progress=False)
+
+
 # ----------------------------------------------------------------------------- CLI
 
 
