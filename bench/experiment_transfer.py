@@ -13,7 +13,7 @@ target test split AbsRel with the transferred G, AbsRel_norm and scale_ratio.  T
 supplement reports target AbsRel 0.423 (A) and 0.847 (B) against 0.084 for the method.
 
     python bench/experiment_transfer.py --out /tmp/transfer [--steps 200] [--sup-steps N] \
-        [--frames 16] [--arms fov,naive-crop,naive-resize] [--fit pairwise|origin]
+        [--frames 16] [--arms fov,naive-crop,naive-resize] [--fit pairwise|origin] [--seed 0]
 
 Writes ``OUT/results.json`` and prints the Markdown table (``docs/experiments.md``).  Reruns
 skip what is done (each arm is a resumable ``dsttrain run``).
@@ -36,8 +36,9 @@ ARMS = ("fov", "naive-crop", "naive-resize")
 
 
 def run_arm(out: Path, store: Path, method: str, steps: int, sup_steps: int | None,
-            fit: str) -> dict[str, Any]:
+            fit: str, seed: int = 0) -> dict[str, Any]:
     data = tomllib.loads(demo_config(store, steps=steps, sup_steps=sup_steps))
+    data["run"]["seed"] = seed
     data["fit_scale"]["method"] = fit
     data["run"]["tag"] = f"transfer-{method}"
     data["run"]["progress"] = False
@@ -78,6 +79,7 @@ def main() -> None:
                    help="steps of train-sup (default: half of --steps; only the masks use it)")
     p.add_argument("--frames", type=int, default=16, help="frames per sequence (3 sequences)")
     p.add_argument("--arms", default=",".join(ARMS))
+    p.add_argument("--seed", type=int, default=0, help="the trainings' seed (the world's is 0)")
     p.add_argument("--fit", choices=["pairwise", "origin"], default="pairwise",
                    help="G_dscale estimator (origin for smoke runs of a few steps)")
     args = p.parse_args()
@@ -85,10 +87,12 @@ def main() -> None:
     store = write_demo_store(args.out, frames=args.frames)
     results = {}
     for arm in args.arms.split(","):
-        results[arm] = run_arm(args.out, store, arm, args.steps, args.sup_steps, args.fit)
+        results[arm] = run_arm(args.out, store, arm, args.steps, args.sup_steps, args.fit,
+                               args.seed)
         print(f"{arm}: {results[arm]['seconds']:.0f} s", flush=True)
     (args.out / "results.json").write_text(json.dumps(
         {"steps": args.steps, "sup_steps": args.sup_steps, "frames": args.frames,
+         "seed": args.seed,
          "fit": args.fit, "arms": results},
         indent=2) + "\n")
     print(table(results))

@@ -40,7 +40,7 @@ CANVAS = (160, 96)
 POSE_ENCODER = "mobilenetv2"  # half the step time of resnet18 on a CPU at this size
 FRAMES = 16  # per sequence
 SEQUENCES = 3  # the last one is the test split
-DEFAULT_STEPS = 60  # train-self, and train-self-masked (a fine-tune of it); train-sup: half
+DEFAULT_STEPS = 100  # train-self, and train-self-masked (a fine-tune of it); train-sup: half
 
 DEMO_CONFIG = """\
 # dsttrain demo: the recipe on the synthetic world at a small size (docs/pipeline.md)
