@@ -26,6 +26,7 @@ from dsttrain.scale import ScaleFit, image_points
 __all__ = [
     "MetricsRow",
     "ScaleRow",
+    "default_x_max",
     "metrics_table",
     "plot_scale_fit",
     "scale_fit_histogram",
@@ -65,6 +66,16 @@ def _panel(ax: Any, counts: NDArray[np.float64], x_max: float, y_max: float,
     ax.set_title(title, fontsize=9)
 
 
+def default_x_max(fit: ScaleFit) -> float:
+    """The scatter's prediction-axis end: ``1.25 · cap / G_dscale``, where the line of the
+    applied fit (the filtered one when there is one) meets the GT cap, so a few far outliers
+    do not squash the plot — and a poor all-pixel fit (its G far below the filtered one's, as
+    under a naive FOV) does not stretch the axis to ten times the data.  ``1.25 · cap`` when
+    ``G_dscale <= 0`` (no real relation: still show the data)."""
+    x_end = 1.25 * fit.cap / fit.G_dscale if fit.G_dscale > 0 else math.inf
+    return x_end if math.isfinite(x_end) else 1.25 * fit.cap
+
+
 def plot_scale_fit(
     pred: Sequence[ArrayLike], gt: Sequence[ArrayLike], fit: ScaleFit, path: str | Path, *,
     filtered: ScaleFit | None = None, bins: int = 300, x_max: float | None = None,
@@ -78,14 +89,11 @@ def plot_scale_fit(
     Args:
         pred, gt: the per-image arrays the fits were made from (read once per panel).
         fit: the fit on all predictions.  filtered: the fit with ``max_abs_rel_norm`` set.
-        x_max: prediction axis end; default ``1.25 · cap / G_dscale`` (where the line meets
-            the GT cap), so a few far outliers do not squash the plot.
+        x_max: prediction axis end; default :func:`default_x_max`.
     """
     fits = [fit] if filtered is None else [fit, filtered]
     y_max = fit.cap
-    x_end = x_max if x_max is not None else 1.25 * fit.cap / fit.G_dscale
-    if not (np.isfinite(x_end) and x_end > 0):  # a fit with G_dscale <= 0 (no real relation)
-        x_end = 1.25 * fit.cap  # still show the data rather than fail on an empty range
+    x_end = x_max if x_max is not None else default_x_max(fits[-1])
     fig = Figure(figsize=(4.6 * (len(fits) + 1), 4.2))
     axes = fig.subplots(1, len(fits) + 1, squeeze=False)
     line_x = np.array([0.0, x_end])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,7 @@ from dsttrain.metrics import evaluate_depth
 from dsttrain.report import (
     MetricsRow,
     ScaleRow,
+    default_x_max,
     metrics_table,
     plot_scale_fit,
     scale_fit_histogram,
@@ -48,6 +50,17 @@ def test_scatter_png_shows_the_fit_through_the_bulk(tmp_path: Path) -> None:
         pixels = np.asarray(img.convert("RGB")).astype(int)
     red = (pixels[..., 0] > 200) & (pixels[..., 1] < 60) & (pixels[..., 2] < 60)
     assert red.sum() > 1000  # the fitted lines are drawn
+
+
+def test_scatter_axis_follows_the_applied_fit() -> None:
+    """The default prediction axis ends where the filtered (applied) fit's line meets the
+    cap, not the all-pixel fit's (a poor one would stretch the axis far past the data)."""
+    preds, gts = _linear_with_outliers()
+    fit = fit_scale(preds, gts)
+    filtered = fit_scale(preds, gts, max_abs_rel_norm=0.15)
+    assert default_x_max(filtered) == pytest.approx(1.25 * 80 / filtered.G_dscale)
+    assert default_x_max(replace(fit, G_dscale=0.0)) == pytest.approx(100.0)
+    assert default_x_max(replace(fit, G_dscale=-3.0)) == pytest.approx(100.0)
 
 
 def test_histogram_counts_exactly_the_kept_pixels() -> None:
