@@ -7,8 +7,10 @@
    *target* (47° horizontal FOV, DDAD's 1.59 aspect, 1.9 m high; its GT is only used for
    scoring).  Three sequences each: the first two are the ``train`` split, the last ``test``.
 2. Ingest both (the planned frames carry their split), then run the recipe
-   (:mod:`dsttrain.pipeline`) with :data:`DEMO_CONFIG` at a small size: ``adjust`` →
-   ``train-self`` → … → ``report``.
+   (:mod:`dsttrain.pipeline`) with :data:`DEMO_CONFIG` at a small size (the 160×96 canvas;
+   100 self-supervised steps, 50 supervised, 100 masked fine-tuning steps from the
+   self-supervised networks): ``adjust`` → ``train-self`` → … → ``report``.  About 5 minutes
+   on an idle 2-core CPU.
 3. Print the Table-1 row and where ``report.md`` is.
 
 Everything lives under ``DIR``: ``raw/`` (layouts), ``store/``, ``run/`` (the pipeline run),

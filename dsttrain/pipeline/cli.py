@@ -41,7 +41,8 @@ def build_demo(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, type=output_dir, metavar="DIR",
                    help="writes DIR/raw (synthetic layouts), DIR/store, DIR/run")
     p.add_argument("--steps", type=positive_int, default=None,
-                   help="optimiser steps of each training (default: the demo's)")
+                   help="optimiser steps of train-self and of train-self-masked (a fine-tune of "
+                        "it); train-sup makes half as many (default: 100)")
     p.add_argument("--overwrite", action="store_true", help="start DIR afresh")
     p.add_argument("--device", default="cpu", choices=DEVICES, help="cpu or cuda")
 
