@@ -186,7 +186,7 @@ def test_init_starts_from_another_runs_networks(tmp_path: Path) -> None:
     checkpoint's, not a fresh draw); a ``sup`` checkpoint starts a ``self`` run's depth net
     only; another encoder is refused by name."""
     store = tiny_store(tmp_path / "store")
-    train(tiny_config(store, tmp_path / "a", steps=2), progress=False)
+    train(tiny_config(store, tmp_path / "a", steps=1), progress=False)
     a = _params(tmp_path / "a")
     ckpt = str(tmp_path / "a" / "checkpoints" / "last.pt")
     tuned = tiny_config(store, tmp_path / "b", steps=1, lr=1e-12, init=ckpt)
@@ -202,11 +202,11 @@ def test_init_starts_from_another_runs_networks(tmp_path: Path) -> None:
     weights = [k for k in a if k.endswith(".weight")]
     assert any(k.startswith("pose.") for k in weights)
     assert all(torch.allclose(a[k], b[k], rtol=0, atol=1e-8) for k in weights)
-    # two Adam steps at 1e-4 move weights by ~1e-4: the trained ones are not a fresh draw
+    # Adam's first step at 1e-4 moves every weight with a gradient by 1e-4: not a fresh draw
     assert sum(not torch.allclose(a[k], fresh[k], rtol=0, atol=1e-6) for k in weights) \
         > len(weights) // 2
 
-    train(tiny_config(store, tmp_path / "sup", mode="sup", steps=2), progress=False)
+    train(tiny_config(store, tmp_path / "sup", mode="sup", steps=1), progress=False)
     sup = _params(tmp_path / "sup")
     train(tiny_config(store, tmp_path / "c", steps=1, lr=1e-12,
                       init=str(tmp_path / "sup" / "checkpoints" / "last.pt")), progress=False)
