@@ -18,6 +18,8 @@ import pytest
 
 distributed = pytest.importorskip("distributed")
 
+from moto_s3 import moto_s3  # noqa: E402
+
 from dstdata.adjust import adjust_domain, canvas_from_domain  # noqa: E402
 from dstdata.errors import (  # noqa: E402
     CorruptFileError,
@@ -188,40 +190,14 @@ def _set_worker_env(env: dict[str, str]) -> None:
     s3fs.S3FileSystem.clear_instance_cache()
 
 
-def _drop_s3_instances() -> None:
-    """Forget the cached s3fs instances, closing the sessions of the asynchronous ones Zarr
-    made in its event loop (s3fs closes only the synchronous ones itself)."""
-    import s3fs
-    from zarr.core.sync import sync
-
-    for fs in list(s3fs.S3FileSystem._cache.values()):
-        creator = getattr(fs, "_s3creator", None)
-        if fs.asynchronous and creator is not None:
-            sync(creator.__aexit__(None, None, None))
-            fs._s3 = fs._s3creator = None
-    s3fs.S3FileSystem.clear_instance_cache()
-
-
 def test_cluster_run_into_an_s3_store(tmp_path: Path, cluster: Any,
                                       monkeypatch: pytest.MonkeyPatch) -> None:
     """Workers write the shards into S3 (moto's server), the driver commits: the driver
     must see the workers' shards (no stale listing) and the content equals a local run.
     (Adjust on S3 is in tests/store/test_s3.py, adjust on Dask above.)"""
-    moto_server = pytest.importorskip("moto.server")
-    boto3 = pytest.importorskip("boto3")
-    pytest.importorskip("s3fs")
-    server = moto_server.ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
-    server.start()
-    try:
-        host, port = server.get_host_and_port()
-        env = {"AWS_ACCESS_KEY_ID": "test", "AWS_SECRET_ACCESS_KEY": "test",
-               "AWS_DEFAULT_REGION": "us-east-1", "AWS_ENDPOINT_URL": f"http://{host}:{port}"}
-        for k, v in env.items():
-            monkeypatch.setenv(k, v)
-        _drop_s3_instances()
+    with moto_s3(monkeypatch, "dst-dask") as env:
         with distributed.Client(cluster.scheduler_address) as client:
             client.run(_set_worker_env, env)
-        boto3.client("s3", endpoint_url=env["AWS_ENDPOINT_URL"]).create_bucket(Bucket="dst-dask")
         src, url = FakeSource(6, fail=frozenset({1})), "s3://dst-dask/store"
         for target, sched in ((str(tmp_path / "ref"), None), (url, cluster.scheduler_address)):
             ingest(src, create_store(target), "fake", shard_frames=3, on_error="skip",
@@ -230,9 +206,6 @@ def test_cluster_run_into_an_s3_store(tmp_path: Path, cluster: Any,
         assert s3.entry["table_sha256"] == ref.entry["table_sha256"]
         assert s3.report() == ref.report()
         assert validate_store(url, deep=True) == []
-    finally:
-        _drop_s3_instances()
-        server.stop()
 
 
 def _fail_on_two(x: int) -> int:

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from moto_s3 import moto_s3
 
 from dstdata.cli import main
 from dstdata.errors import LeaseHeldError, UsageError
@@ -220,24 +221,10 @@ def test_a_second_attempt_in_the_same_process_reuses_its_own_lease(store: Store)
 def test_lease_on_s3_is_a_conditional_write(monkeypatch: pytest.MonkeyPatch) -> None:
     """On an object store the lease is created with ``If-None-Match: *`` (s3fs
     ``pipe_file(mode="create")``): a second create is refused by the server itself."""
-    moto_server = pytest.importorskip("moto.server")
-    boto3 = pytest.importorskip("boto3")
     from dstdata.store._fs import StoreLocation
     from dstdata.store.lock import _create_exclusive, acquire_lease
 
-    server = moto_server.ThreadedMotoServer(ip_address="127.0.0.1", port=0)
-    server.start()
-    try:
-        host, port = server.get_host_and_port()
-        endpoint = f"http://{host}:{port}"
-        for k, v in {
-            "AWS_ACCESS_KEY_ID": "test",
-            "AWS_SECRET_ACCESS_KEY": "test",
-            "AWS_DEFAULT_REGION": "us-east-1",
-            "AWS_ENDPOINT_URL": endpoint,
-        }.items():
-            monkeypatch.setenv(k, v)
-        boto3.client("s3", endpoint_url=endpoint).create_bucket(Bucket="leases")
+    with moto_s3(monkeypatch, "leases"):
         loc = StoreLocation.parse(f"s3://leases/store-{os.getpid()}")
         loc.fs.invalidate_cache()
         parts = lease_parts("d")
@@ -251,5 +238,3 @@ def test_lease_on_s3_is_a_conditional_write(monkeypatch: pytest.MonkeyPatch) -> 
         loc.fs.pipe_file(loc.path(*parts), json.dumps(holder).encode())
         with pytest.raises(LeaseHeldError, match="pid 1 since 2026-01-01"):
             acquire_lease(loc, parts, what="domain 'd'")
-    finally:
-        server.stop()

@@ -18,6 +18,8 @@ s3fs = pytest.importorskip("s3fs")
 boto3 = pytest.importorskip("boto3")
 torch = pytest.importorskip("torch")
 
+from moto_s3 import moto_s3  # noqa: E402
+
 from dstdata.adjust import adjust_domain, canvas_from_domain  # noqa: E402
 from dstdata.ingest import ingest  # noqa: E402
 from dstdata.store import create_store, open_store  # noqa: E402
@@ -28,38 +30,11 @@ from dsttrain.data import TripletDataset  # noqa: E402
 BUCKET = "dst-test"
 
 
-def _drop_s3_instances() -> None:
-    """Forget every cached s3fs instance, closing the HTTP sessions of the asynchronous
-    ones Zarr made in its event loop (s3fs closes only the synchronous ones itself)."""
-    from zarr.core.sync import sync
-
-    for fs in list(s3fs.S3FileSystem._cache.values()):
-        creator = getattr(fs, "_s3creator", None)
-        if fs.asynchronous and creator is not None:
-            sync(creator.__aexit__(None, None, None))
-            fs._s3 = fs._s3creator = None
-    s3fs.S3FileSystem.clear_instance_cache()
-
-
 @pytest.fixture(scope="module")
 def endpoint() -> Iterator[str]:
-    """A moto S3 server on a free local port; credentials and endpoint in the environment
-    (as s3fs/botocore read them on a real deployment)."""
-    server = moto_server.ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
-    server.start()
-    host, port = server.get_host_and_port()
-    url = f"http://{host}:{port}"
-    with pytest.MonkeyPatch.context() as mp:
-        for k, v in {"AWS_ACCESS_KEY_ID": "test", "AWS_SECRET_ACCESS_KEY": "test",
-                     "AWS_DEFAULT_REGION": "us-east-1", "AWS_ENDPOINT_URL": url}.items():
-            mp.setenv(k, v)
-        _drop_s3_instances()  # none bound to another endpoint
-        boto3.client("s3", endpoint_url=url).create_bucket(Bucket=BUCKET)
-        try:
-            yield url
-        finally:
-            _drop_s3_instances()
-            server.stop()
+    """A moto S3 server holding the bucket :data:`BUCKET` (:func:`moto_s3.moto_s3`)."""
+    with pytest.MonkeyPatch.context() as mp, moto_s3(mp, BUCKET) as env:
+        yield env["AWS_ENDPOINT_URL"]
 
 
 @pytest.fixture
