@@ -50,6 +50,7 @@ __all__ = [
 DEVICES = ("cpu", "cuda")
 
 T = TypeVar("T")
+N = TypeVar("N", int, float)
 
 
 class ArgParser(argparse.ArgumentParser):
@@ -95,22 +96,25 @@ def _float(text: str, expected: str) -> float:
     return value
 
 
+def _bounded(parse: Callable[[str, str], N], text: str, expected: str,
+             ok: Callable[[N], bool]) -> N:
+    """``parse(text)``, refused with ``expected`` unless ``ok(value)``."""
+    value = parse(text, expected)
+    if not ok(value):
+        _fail(text, expected)
+    return value
+
+
 @_validator("positive_int", ("0", "-1", "1.5", "x"))
 def positive_int(text: str) -> int:
     """An integer >= 1 (a count of frames, steps, workers, …)."""
-    value = _int(text, "an integer >= 1")
-    if value < 1:
-        _fail(text, "an integer >= 1")
-    return value
+    return _bounded(_int, text, "an integer >= 1", lambda v: v >= 1)
 
 
 @_validator("non_negative_int", ("-1", "1.5", "x"))
 def non_negative_int(text: str) -> int:
     """An integer >= 0 (an index, a seed, a number of extra processes, pixels)."""
-    value = _int(text, "an integer >= 0")
-    if value < 0:
-        _fail(text, "an integer >= 0")
-    return value
+    return _bounded(_int, text, "an integer >= 0", lambda v: v >= 0)
 
 
 @_validator("finite_float", ("nan", "inf", "x"))
@@ -122,46 +126,31 @@ def finite_float(text: str) -> float:
 @_validator("positive_float", ("0", "-1", "nan", "inf", "x"))
 def positive_float(text: str) -> float:
     """A finite number > 0 (a length in metres, a focal in pixels, a learning rate)."""
-    value = _float(text, "a finite number > 0")
-    if value <= 0:
-        _fail(text, "a finite number > 0")
-    return value
+    return _bounded(_float, text, "a finite number > 0", lambda v: v > 0)
 
 
 @_validator("non_negative_float", ("-1", "nan", "inf", "x"))
 def non_negative_float(text: str) -> float:
     """A finite number >= 0."""
-    value = _float(text, "a finite number >= 0")
-    if value < 0:
-        _fail(text, "a finite number >= 0")
-    return value
+    return _bounded(_float, text, "a finite number >= 0", lambda v: v >= 0)
 
 
 @_validator("probability", ("-0.1", "1.5", "nan", "x"))
 def probability(text: str) -> float:
     """A number in [0, 1]."""
-    value = _float(text, "a number in [0, 1]")
-    if not 0 <= value <= 1:
-        _fail(text, "a number in [0, 1]")
-    return value
+    return _bounded(_float, text, "a number in [0, 1]", lambda v: 0 <= v <= 1)
 
 
 @_validator("factor", ("0", "-0.5", "1.5", "nan", "x"))
 def factor(text: str) -> float:
     """A multiplicative factor in (0, 1] (a learning-rate drop)."""
-    value = _float(text, "a factor in (0, 1]")
-    if not 0 < value <= 1:
-        _fail(text, "a factor in (0, 1]")
-    return value
+    return _bounded(_float, text, "a factor in (0, 1]", lambda v: 0 < v <= 1)
 
 
 @_validator("percentage", ("0", "-1", "101", "nan", "x"))
 def percentage(text: str) -> float:
     """A percentage in (0, 100]."""
-    value = _float(text, "a percentage in (0, 100]")
-    if not 0 < value <= 100:
-        _fail(text, "a percentage in (0, 100]")
-    return value
+    return _bounded(_float, text, "a percentage in (0, 100]", lambda v: 0 < v <= 100)
 
 
 def open_interval(lo: float, hi: float, unit: str = "") -> Callable[[str], float]:
@@ -169,10 +158,7 @@ def open_interval(lo: float, hi: float, unit: str = "") -> Callable[[str], float
     expected = f"a number in ({lo:g}, {hi:g}){' ' + unit if unit else ''}"
 
     def check(text: str) -> float:
-        value = _float(text, expected)
-        if not lo < value < hi:
-            _fail(text, expected)
-        return value
+        return _bounded(_float, text, expected, lambda v: lo < v < hi)
 
     bad = (f"{lo:g}", f"{hi:g}", "nan", "x")
     return _validator(f"number in ({lo:g}, {hi:g})", bad)(check)
