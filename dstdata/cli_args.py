@@ -233,6 +233,14 @@ def output_file(text: str) -> str:
     return text
 
 
+def _nearest_existing_parent(path: str) -> str:
+    """The closest folder above ``path`` that exists (it may be a file: the caller checks)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    while not os.path.exists(folder):
+        folder = os.path.dirname(folder)
+    return folder
+
+
 @_validator("output path", ("/dev/null/out.npz", "/"))
 def output_path(text: str) -> str:
     """A local file to write whose missing folders the command creates: it must not be a
@@ -241,9 +249,7 @@ def output_path(text: str) -> str:
         return text
     if not text or os.path.isdir(text):
         _fail(text, "a file name to write (this is a folder)")
-    folder = os.path.dirname(os.path.abspath(text))
-    while not os.path.exists(folder):
-        folder = os.path.dirname(folder)
+    folder = _nearest_existing_parent(text)
     if not os.path.isdir(folder):
         _fail(text, f"a file in a folder ({folder} is a file)")
     return text
@@ -257,9 +263,7 @@ def output_dir(text: str) -> str:
         return text
     if not text or (os.path.exists(text) and not os.path.isdir(text)):
         _fail(text, "a folder to write (this is a file)")
-    folder = os.path.dirname(os.path.abspath(text))
-    while not os.path.exists(folder):
-        folder = os.path.dirname(folder)
+    folder = _nearest_existing_parent(text)
     if not os.path.isdir(folder):
         _fail(text, f"a folder to write ({folder} is a file)")
     return text
