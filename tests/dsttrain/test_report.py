@@ -63,6 +63,22 @@ def test_scatter_axis_follows_the_applied_fit() -> None:
     assert default_x_max(replace(fit, G_dscale=-3.0)) == pytest.approx(100.0)
 
 
+
+def test_scatter_uses_the_applied_fits_axis(tmp_path: Path,
+                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    """plot_scale_fit asks :func:`default_x_max` for the filtered fit, not the all-pixel one."""
+    import dsttrain.report as report
+
+    preds, gts = _linear_with_outliers()
+    fit = fit_scale(preds, gts)
+    filtered = fit_scale(preds, gts, max_abs_rel_norm=0.15)
+    asked: list[object] = []
+    monkeypatch.setattr(report, "default_x_max", lambda f: asked.append(f) or 3.0)
+    plot_scale_fit(preds, gts, fit, tmp_path / "a.png", filtered=filtered)
+    plot_scale_fit(preds, gts, fit, tmp_path / "b.png")
+    assert asked == [filtered, fit]
+
+
 def test_histogram_counts_exactly_the_kept_pixels() -> None:
     preds, gts = _linear_with_outliers(1)
     counts = scale_fit_histogram(preds, gts, x_max=100.0, y_max=80.0, bins=50,
