@@ -17,6 +17,7 @@ from dstdata.cli_args import (
     existing_dir,
     existing_file,
     finite_float,
+    non_negative_float,
     non_negative_int,
     open_interval,
     output_dir,
@@ -25,6 +26,7 @@ from dstdata.cli_args import (
     percentage,
     positive_float,
     positive_int,
+    probability,
     size_hxw,
     size_wxh,
 )
@@ -165,6 +167,20 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:
         help="comma-separated subset of the rig's cameras (formats "
         "with a variable rig, e.g. ddad: CAMERA_01,CAMERA_05)",
     )
+    p.add_argument("--speed", type=non_negative_float, help="ego speed, m/s (default: the "
+                   "rig's, 8 for vkitti2)")
+    p.add_argument("--moving", type=non_negative_int,
+                   help="moving vehicles per world (default 12)")
+    p.add_argument("--oncoming-share", type=probability,
+                   help="share of the moving vehicles in the oncoming lanes (default: a round "
+                   "robin over the three lanes, 2/3)")
+    p.add_argument("--lead-gap", type=positive_float, metavar="M",
+                   help="a car ahead in the ego's lane, its rear M metres ahead of the camera "
+                   "at the start, at the ego's speed (moves, looks static) plus --lead-faster")
+    p.add_argument("--lead-faster", type=non_negative_float, default=0.0, metavar="M/S",
+                   help="the lead car drives this much faster than the ego (pulls away)")
+    p.add_argument("--truth", action="store_true",
+                   help="also write static-scene depth and forward optical flow (vkitti2)")
     p.add_argument("--overwrite", action="store_true", help="replace a non-empty --out")
     p.set_defaults(handler=_cmd_synth)
 
@@ -181,6 +197,12 @@ def _cmd_synth(args: argparse.Namespace) -> int:
         fx=args.fx,
         camera_height_m=args.camera_height,
         cameras=None if args.cameras is None else tuple(args.cameras.split(",")),
+        speed_mps=args.speed,
+        moving=args.moving,
+        oncoming_share=args.oncoming_share,
+        lead_gap_m=args.lead_gap,
+        lead_faster_mps=args.lead_faster,
+        truth=args.truth,
     )
     progress = _progress(config.frames * config.sequences, f"synth {args.format}")
     files = synthesize(args.format, args.out, config, overwrite=args.overwrite, progress=progress)

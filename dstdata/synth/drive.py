@@ -93,12 +93,15 @@ def record_drive(
     start_timestamp_us: int = 0,
     start_x_m: float = 0.0,
     progress: Callable[[int], None] | None = None,
+    truth: bool = False,
 ) -> Recording:
     """Drive through ``world`` and render every camera and the LiDAR at each frame.
 
     ``seed`` is recorded and seeds the LiDAR intensity noise; ``camera_height_m`` is recorded
     as the rig's nominal camera height (the mountings in ``cameras`` are what is rendered).
-    ``progress(k)`` is called after each frame with the number of frames done.
+    ``progress(k)`` is called after each frame with the number of frames done.  ``truth``
+    also records each render's static-scene depth and forward optical flow to the next
+    frame (:class:`CameraRender`; two more ray casts per camera and frame).
     """
     if n_frames < 1 or not (math.isfinite(fps) and fps > 0):
         raise InvalidValueError(
@@ -127,7 +130,8 @@ def record_drive(
 
     moving = world.moving_flags()
     frames: list[RecordedFrame] = []
-    for i, ts in enumerate(frame_timestamps_us(n_frames, fps, start_timestamp_us)):
+    stamps = frame_timestamps_us(n_frames, fps, start_timestamp_us)
+    for i, ts in enumerate(stamps):
         t_cam = (ts - start_timestamp_us) / 1e6
         ts_lidar = ts + int(lidar.time_offset_us)
         wv_cam = pose_at(ts)
@@ -136,7 +140,17 @@ def record_drive(
         for cam in cameras:
             w_T_c = wv_cam @ cam.vehicle_T_camera
             image, depth, semantic, instance = world.render(cam, w_T_c, t_cam)
-            renders[cam.name] = CameraRender(cam.name, ts, w_T_c, image, depth, semantic, instance)
+            static = flow = flow_valid = None
+            if truth:
+                static = world.static_depth(cam, w_T_c, t_cam)
+                if i + 1 < len(stamps):
+                    nxt = stamps[i + 1]
+                    flow, flow_valid = world.optical_flow(
+                        cam, w_T_c, t_cam, pose_at(nxt) @ cam.vehicle_T_camera,
+                        (nxt - start_timestamp_us) / 1e6)
+            renders[cam.name] = CameraRender(cam.name, ts, w_T_c, image, depth, semantic, instance,
+                                             static_depth=static, flow=flow,
+                                             flow_valid=flow_valid)
         w_T_l = wv_lidar @ lidar.vehicle_T_lidar
         t_lidar = (ts_lidar - start_timestamp_us) / 1e6
         lidar_seed = int(np.random.SeedSequence([seed, i]).generate_state(1)[0])

@@ -66,6 +66,12 @@ class CameraRender:
     the ray hits nothing, i.e. sky); ``semantic`` (H, W) uint8 Cityscapes trainIds;
     ``instance`` (H, W) uint16 vehicle instance ids (0 = none); ``world_T_camera`` at
     ``timestamp_us``.
+
+    Extra ground truth (recorded with ``record_drive(truth=True)``, else None):
+    ``static_depth`` (H, W) float32 z-depth of the scene with the moving vehicles removed
+    (:meth:`World.static_depth`); ``flow`` (H, W, 2) float32 forward optical flow to the
+    same camera at the next frame, pixels, with ``flow_valid`` (H, W) bool
+    (:meth:`World.optical_flow`; None on a drive's last frame).
     """
 
     camera: str
@@ -75,6 +81,9 @@ class CameraRender:
     depth: NDArray[np.float32]
     semantic: NDArray[np.uint8]
     instance: NDArray[np.uint16]
+    static_depth: NDArray[np.float32] | None = None
+    flow: NDArray[np.float32] | None = None
+    flow_valid: NDArray[np.bool_] | None = None
 
 
 @dataclass(frozen=True, eq=False)

@@ -210,6 +210,8 @@ class World:
         length_m: float = 400.0,
         n_parked: int = 30,
         n_moving: int = 12,
+        oncoming_share: float | None = None,
+        lead: tuple[float, float] | None = None,
     ) -> World:
         """A straight street ``length_m`` long (x from 0), deterministic for ``seed``.
 
@@ -217,19 +219,36 @@ class World:
         -5.25 m, oncoming lanes at +1.75 and +5.25 m), parking strips, sidewalks, building
         blocks and poles on both sides from 150 m before to 150 m after the street;
         ``n_parked`` parked cars and ``n_moving`` moving cars and trucks (in every lane but
-        the ego's, so the ego never drives into one).
+        the ego's, so the ego never drives into one).  ``oncoming_share`` in ``[0, 1]`` puts
+        that share of the moving vehicles in the oncoming lanes (split between them, the
+        rest in the same-direction lane; None: round robin over the three lanes, a third
+        same-direction).  ``lead = (x_m, speed_mps)`` adds one car in the ego's lane, its
+        rear at ``x = x_m`` at ``t = 0``, driving ``+x`` at ``speed_mps`` (at the ego's speed
+        it keeps its distance: the self-supervised loss's classic failure, a moving car that
+        looks static).  The layout drawn without these options is unchanged by them.
         """
         if length_m <= 0 or n_parked < 0 or n_moving < 0:
             raise InvalidValueError(
                 f"World.generate(length_m={length_m}, n_parked={n_parked}, n_moving={n_moving}):"
                 " expected length_m > 0 and non-negative counts"
             )
+        if oncoming_share is not None and not 0.0 <= oncoming_share <= 1.0:
+            raise InvalidValueError(
+                f"World.generate(oncoming_share={oncoming_share}): expected a share in [0, 1]")
+        if lead is not None and not (math.isfinite(lead[0]) and math.isfinite(lead[1])
+                                     and lead[1] >= 0):
+            raise InvalidValueError(
+                f"World.generate(lead={lead}): expected (x metres, speed m/s >= 0), finite")
         rng = np.random.default_rng(seed)
         margin = 150.0
         x0, x1 = -margin, length_m + margin
         boxes = _buildings(rng, x0, x1)
         poles = _poles(rng, x0, x1)
-        boxes += _vehicles(rng, x0, x1, length_m, n_parked, n_moving)
+        boxes += _vehicles(rng, x0, x1, length_m, n_parked, n_moving, oncoming_share)
+        if lead is not None:
+            inst = 1 + max((b.instance for b in boxes), default=0)
+            boxes += _vehicle(rng, inst, float(lead[0]), -0.5 * _LANE, 1.0, False,
+                              (float(lead[1]), 0.0, 0.0))
         return cls(boxes=tuple(boxes), poles=tuple(poles), road=_street(), seed=seed,
                    wrap_x=(x0, x1), ego_lane_y=-0.5 * _LANE)
 
@@ -262,8 +281,11 @@ class World:
             shift[:, 0] = np.where(moved, new - a, 0.0)
         return self._lo + shift, self._hi + shift
 
-    def _scene(self, t_s: float) -> rc.Scene:
+    def _scene(self, t_s: float, *, static_only: bool = False) -> rc.Scene:
         lo, hi = self._boxes_at(t_s)
+        if static_only:
+            keep = ~np.any(self._vel != 0.0, axis=1)
+            lo, hi = lo[keep], hi[keep]
         return rc.Scene(lo, hi, self._cyl, ground=self.road is not None)
 
     def raycast(
@@ -420,6 +442,54 @@ class World:
         rgb = self._colour(hits, 1.0 / math.sqrt(k.fx * k.fy))
         image = to_uint8(rgb).reshape(h, w, 3)
         return image, depth, hits.semantic.reshape(h, w), hits.instance.reshape(h, w)
+
+    def static_depth(self, camera: CameraSpec, world_T_camera: Pose,
+                     t_s: float) -> NDArray[np.float32]:
+        """``(H, W)`` float32 z-depth (m, 0 = sky) of the scene with every moving vehicle
+        removed: what :meth:`render` would give if the traffic were not there (the road,
+        parked cars and facades behind each moving vehicle)."""
+        k = camera.intrinsics
+        raw, _, inv_norm = rc.cast_pinhole(
+            world_T_camera.translation, world_T_camera.rotation,
+            (k.fx, k.fy, k.cx, k.cy, k.width, k.height), self._scene(t_s, static_only=True))
+        z = np.where(np.isfinite(raw.distance), raw.distance * inv_norm, 0.0)
+        return z.astype(np.float32).reshape(k.height, k.width)
+
+    def optical_flow(
+        self, camera: CameraSpec, world_T_camera: Pose, t_s: float,
+        world_T_camera_next: Pose, t_next_s: float,
+    ) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
+        """Forward optical flow of ``camera`` from ``(world_T_camera, t_s)`` to
+        ``(world_T_camera_next, t_next_s)``: ``flow`` ``(H, W, 2)`` float32 pixels ``(du, dv)``
+        and ``valid`` ``(H, W)``.
+
+        The surface point seen at pixel centre ``(u, v)`` at ``t_s`` moves with its
+        primitive (a vehicle at its velocity, for ``t_next_s − t_s``; everything else stays)
+        and is projected into the camera at its next pose: ``flow = (u', v') − (u, v)``,
+        ego-motion and object motion together, as optical flow ground truth is.  Invalid
+        where the pixel sees the sky or the point is not in front of the next camera.
+        Occlusion at the next instant is not checked (the point may be hidden there).
+        """
+        k = camera.intrinsics
+        w, h = k.width, k.height
+        raw, _, _ = rc.cast_pinhole(
+            world_T_camera.translation, world_T_camera.rotation,
+            (k.fx, k.fy, k.cx, k.cy, w, h), self._scene(t_s))
+        hit = np.isfinite(raw.distance)
+        vel = np.zeros((raw.distance.shape[0], 3))
+        box = raw.kind == rc.KIND_BOX
+        vel[box] = self._vel[raw.index[box]]
+        moved = np.where(hit[:, None], raw.point, 0.0) + vel * float(t_next_s - t_s)
+        pc = (moved - world_T_camera_next.translation) @ world_T_camera_next.rotation
+        z = pc[:, 2]
+        front = hit & (z > 1e-6)
+        zs = np.where(front, z, 1.0)
+        u1 = k.fx * pc[:, 0] / zs + k.cx
+        v1 = k.fy * pc[:, 1] / zs + k.cy
+        uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+        flow = np.stack([u1 - uu.ravel(), v1 - vv.ravel()], axis=1)
+        flow[~front] = 0.0
+        return flow.astype(np.float32).reshape(h, w, 2), front.reshape(h, w)
 
     def scan(
         self, lidar: LidarSpec, world_T_lidar: Pose, t_s: float, *, rng_seed: int
@@ -638,7 +708,7 @@ def _vehicle(rng: np.random.Generator, inst: int, x: float, y: float, heading: f
 
 
 def _vehicles(rng: np.random.Generator, x0: float, x1: float, length_m: float,
-              n_parked: int, n_moving: int) -> list[Box]:
+              n_parked: int, n_moving: int, oncoming_share: float | None = None) -> list[Box]:
     out: list[Box] = []
     inst = 1
     # Parked: slots of 6.5 m along both parking strips over the street (and a bit beyond).
@@ -651,9 +721,15 @@ def _vehicles(rng: np.random.Generator, x0: float, x1: float, length_m: float,
         out += _vehicle(rng, inst, float(sx) + float(rng.uniform(0.0, 1.0)), y, -side, False,
                         (0.0, 0.0, 0.0))
         inst += 1
-    # Moving: round robin over the three non-ego lanes; one speed per lane (no overtaking).
+    # Moving: round robin over the three non-ego lanes (or the oncoming share split between
+    # the two oncoming lanes, the rest in the same-direction one); one speed per lane (no
+    # overtaking).
     period = x1 - x0
-    per_lane = [n_moving // 3 + (1 if i < n_moving % 3 else 0) for i in range(3)]
+    if oncoming_share is None:
+        per_lane = [n_moving // 3 + (1 if i < n_moving % 3 else 0) for i in range(3)]
+    else:
+        n_on = round(oncoming_share * n_moving)
+        per_lane = [n_moving - n_on, n_on - n_on // 2, n_on // 2]
     for (lane_y, heading), count in zip(_MOVING_LANES, per_lane, strict=True):
         if count == 0:
             continue

@@ -33,6 +33,19 @@ Scene20`` — the real scene names, in order — then ``Scene21, Scene22, …``;
   z-up world with map4d's fixed ``[[1,0,0],[0,0,1],[0,−1,0]]``, i.e.
   ``world_T_camera = M · inv(extrinsic)``.
 * The Recording's LiDAR is ignored (vKITTI2 has dense depth, no scans).
+
+Extra ground truth, written when the Recording carries it (``record_drive(truth=True)``,
+``dstdata synth --truth``):
+
+* ``frames/forwardFlow/Camera_{0,1}/flow_00000.png``: the release's forward optical flow
+  encoding (3-channel uint16 PNG; read back, as the official snippet does, with
+  ``cv2.IMREAD_ANYCOLOR | cv2.IMREAD_ANYDEPTH``: channel 0 (B) ``0`` = invalid (sky), written
+  65535 where valid (the release's exact valid value is UNVERIFIED); channels 2 (R) and 1 (G)
+  ``(f/(W−1 or H−1) + 1)/2 · 65535`` for the flow's x and y, clipped to ±(W−1), ±(H−1)
+  pixels); every frame but a sequence's last (:func:`read_flow`);
+* ``frames/staticDepth/Camera_{0,1}/staticDepth_00000.png``: **not a release file** — the
+  z-depth of the scene with the moving vehicles removed, in the depth PNG's encoding
+  (:func:`read_static_depth`; readers of the release never look for it).
 """
 
 from __future__ import annotations
@@ -61,6 +74,8 @@ __all__ = [
     "HEADERS",
     "TRAINID_TO_CLASS",
     "VK_T_WORLD",
+    "read_flow",
+    "read_static_depth",
     "rig",
     "scene_names",
     "write",
@@ -200,6 +215,40 @@ def _encode_depth(depth_m: NDArray[np.float32]) -> NDArray[np.uint16]:
     return np.maximum(cm, 1).astype(np.uint16)
 
 
+def _encode_flow(flow: NDArray[np.float32], valid: NDArray[np.bool_]) -> NDArray[np.uint16]:
+    """``(H, W, 3)`` uint16 in cv2's BGR order: B valid flag, G flow y, R flow x."""
+    h, w = valid.shape
+    out = np.zeros((h, w, 3), dtype=np.uint16)
+    for ch, comp, n in ((2, 0, w), (1, 1, h)):
+        norm = np.clip(flow[..., comp].astype(np.float64) / max(n - 1, 1), -1.0, 1.0)
+        out[..., ch] = np.rint((norm + 1.0) / 2.0 * 65535.0).astype(np.uint16)
+    out[..., 0] = np.where(valid, 65535, 0).astype(np.uint16)
+    return out
+
+
+def read_flow(path: str | Path) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
+    """A ``forwardFlow`` PNG → ``flow`` ``(H, W, 2)`` float32 pixels ``(du, dv)`` (0 where
+    invalid) and ``valid`` ``(H, W)`` bool, decoded as the official vKITTI snippet does."""
+    bgr = cv2.imread(str(path), cv2.IMREAD_ANYCOLOR | cv2.IMREAD_ANYDEPTH)
+    if bgr is None or bgr.dtype != np.uint16 or bgr.ndim != 3 or bgr.shape[2] != 3:
+        raise UsageError(f"{path}: not a 3-channel uint16 vKITTI2 flow PNG")
+    h, w = bgr.shape[:2]
+    valid = bgr[..., 0] != 0
+    flow = 2.0 / 65535.0 * bgr[..., 2:0:-1].astype(np.float32) - 1.0
+    flow[..., 0] *= w - 1
+    flow[..., 1] *= h - 1
+    flow[~valid] = 0.0
+    return flow.astype(np.float32), valid
+
+
+def read_static_depth(path: str | Path) -> NDArray[np.float32]:
+    """A ``staticDepth`` PNG → ``(H, W)`` float32 metres, 0 = sky or beyond 655.34 m."""
+    raw = cv2.imread(str(path), cv2.IMREAD_ANYCOLOR | cv2.IMREAD_ANYDEPTH)
+    if raw is None or raw.dtype != np.uint16 or raw.ndim != 2:
+        raise UsageError(f"{path}: not a 1-channel uint16 depth PNG")
+    return np.where(raw == DEPTH_SKY, 0.0, raw / 100.0).astype(np.float32)
+
+
 def write(recordings: Sequence[Recording], out: Path) -> list[Path]:
     """Write ``recordings`` (one per scene) as vKITTI2 ``clone`` variations under ``out``.
 
@@ -242,7 +291,13 @@ def _write_scene(rec: Recording, root: Path, files: list[Path]) -> None:
     lut = np.zeros(int(tracks.max()) + 1 if len(tracks) else 1, dtype=np.uint8)
     lut[tracks] = np.arange(1, len(tracks) + 1)
     frames_dir = root / "frames"
-    for kind in ("rgb", "depth", "classSegmentation", "instanceSegmentation"):
+    kinds = ["rgb", "depth", "classSegmentation", "instanceSegmentation"]
+    renders = [f.cameras[c] for f in rec.frames for c in CAMERAS]
+    if any(r.flow is not None for r in renders):
+        kinds.append("forwardFlow")
+    if any(r.static_depth is not None for r in renders):
+        kinds.append("staticDepth")
+    for kind in kinds:
         for cam in CAMERAS:
             (frames_dir / kind / cam).mkdir(parents=True, exist_ok=True)
     intr = [HEADERS["intrinsic.txt"]]
@@ -259,6 +314,12 @@ def _write_scene(rec: Recording, root: Path, files: list[Path]) -> None:
                 raise OSError(f"cv2.imwrite could not write {path}")
             files.append(path)
             _png(frames_dir / "depth" / cam / f"depth_{i:05d}.png", _encode_depth(r.depth), files)
+            if r.flow is not None and r.flow_valid is not None:
+                _png(frames_dir / "forwardFlow" / cam / f"flow_{i:05d}.png",
+                     _encode_flow(r.flow, r.flow_valid), files)
+            if r.static_depth is not None:
+                _png(frames_dir / "staticDepth" / cam / f"staticDepth_{i:05d}.png",
+                     _encode_depth(r.static_depth), files)
             classgt = _LUT[r.semantic]
             _png(frames_dir / "classSegmentation" / cam / f"classgt_{i:05d}.png",
                  classgt[:, :, ::-1], files)
