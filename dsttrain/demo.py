@@ -103,7 +103,9 @@ class DemoResult:
     run: Path
 
 
-def _ingest(store_url: str, raw: Path, name: str) -> None:
+def ingest_split_by_sequence(store_url: str, raw: Path, name: str) -> None:
+    """Ingest the vKITTI2 layout ``raw`` as domain ``name``: its last sequence is the ``test``
+    split, the others ``train``."""
     src = open_source("vkitti2", raw)
     refs = src.plan()
     seqs = sorted({r.sequence for r in refs})
@@ -114,20 +116,21 @@ def _ingest(store_url: str, raw: Path, name: str) -> None:
     ingest(src, open_store(store_url), name, refs=refs, shard_frames=8)
 
 
-def write_demo_store(root: Path, *, frames: int = FRAMES, seed: int = 0) -> Path:
-    """Synthesize both layouts under ``root/raw`` (kept on a rerun, like a real dataset) and
-    ingest them into ``root/store`` as domains ``source`` and ``target``; returns the store."""
+def write_demo_store(root: Path, *, frames: int = FRAMES, seed: int = 0,
+                     variant: str = "demo", sequences: int = SEQUENCES) -> Path:
+    """Synthesize both layouts of world ``variant`` (:mod:`dstdata.synth.variants`; the
+    demo's by default) under ``root/raw`` (kept on a rerun, like a real dataset) and ingest
+    them into ``root/store`` as domains ``source`` and ``target``; returns the store."""
+    from dstdata.synth.variants import get_variant
+
     raw = root / "raw"
-    rigs = {
-        "source": SynthConfig(frames=frames, sequences=SEQUENCES, seed=seed, size=SOURCE_SIZE),
-        "target": SynthConfig(frames=frames, sequences=SEQUENCES, seed=seed + 1,
-                              size=TARGET_SIZE, fov_deg=47.0, camera_height_m=1.9),
-    }
+    v = get_variant(variant).sized(frames=frames, sequences=sequences, seed=seed)
+    rigs: dict[str, SynthConfig] = {"source": v.source, "target": v.target}
     store = create_store(root / "store")
     for name, cfg in rigs.items():
         if not (raw / name).exists():
             synthesize("vkitti2", raw / name, cfg)
-        _ingest(store.url, raw / name, name)
+        ingest_split_by_sequence(store.url, raw / name, name)
     return root / "store"
 
 
