@@ -65,7 +65,9 @@ def _dense(cfg: SynthConfig) -> SynthConfig:
 
 
 # KITTI-like: vKITTI2's own camera (81.2° horizontal) at a third of its width; DDAD-front-like:
-# 47°, DDAD's 1.59 aspect at an eighth of its size.
+# 47°, DDAD's 1.59 aspect at an eighth of its size.  The experiments' targets are rendered at
+# the canvas size itself, so that naive-crop is the paper's ablation A exactly (the source
+# cropped to the target's image size, its focal unscaled) and no resize changes the target.
 _KITTI_LIKE = SynthConfig(size=(416, 128))
 _DDAD_LIKE = SynthConfig(size=(256, 160), fov_deg=47.0)
 
@@ -80,26 +82,27 @@ VARIANTS: dict[str, WorldVariant] = {
     ),
     "wide-narrow": WorldVariant(
         "wide-narrow",
-        "KITTI-like source (81°) → DDAD-front-like target (47°), both cameras 1.58 m high "
-        "(the paper's assumption), dense traffic both ways and a lead car pulling away",
+        "KITTI-like source (81°, 416×128) → DDAD-front-like target (47°, 96×64), both cameras "
+        "1.58 m high (the paper's assumption), dense traffic both ways and a lead car pulling "
+        "away",
         _dense(replace(_KITTI_LIKE, seed=0)),
-        _dense(replace(_DDAD_LIKE, seed=1, camera_height_m=1.58)),
-        (160, 96),
+        _dense(replace(_DDAD_LIKE, seed=1, size=(96, 64), camera_height_m=1.58)),
+        (96, 64),
     ),
     "wide-narrow-unequal": WorldVariant(
         "wide-narrow-unequal",
         "as wide-narrow with the demo's heights (source 1.58 m, target 1.9 m)",
         _dense(replace(_KITTI_LIKE, seed=0)),
-        _dense(replace(_DDAD_LIKE, seed=1, camera_height_m=1.9)),
-        (160, 96),
+        _dense(replace(_DDAD_LIKE, seed=1, size=(96, 64), camera_height_m=1.9)),
+        (96, 64),
     ),
     "narrow-wide": WorldVariant(
         "narrow-wide",
-        "DDAD-front-like source (47°) → KITTI-like target (81°, 384×128), both 1.58 m high, "
-        "dense traffic: the paper's DDAD1 → KITTI direction (FOV adjustment pads the source; "
-        "naive-resize crops it, as the paper's ablation B)",
+        "DDAD-front-like source (47°, 256×160) → KITTI-like target (81°, 192×64), both 1.58 m "
+        "high, dense traffic: the paper's DDAD1 → KITTI direction (FOV adjustment pads the "
+        "source; naive-resize crops its height, as the paper's ablation B)",
         _dense(replace(_DDAD_LIKE, seed=0, camera_height_m=1.58)),
-        _dense(replace(_KITTI_LIKE, seed=1, size=(384, 128))),
+        _dense(replace(_KITTI_LIKE, seed=1, size=(192, 64))),
         (192, 64),
     ),
 }
