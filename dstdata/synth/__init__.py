@@ -39,9 +39,10 @@ class SynthConfig:
     round robin over the three lanes: two thirds); ``lead_gap_m`` a car ahead in the ego's
     lane, its rear that many metres ahead of the first camera at the start, driving
     ``lead_faster_mps`` faster than the ego (0: it keeps its distance, a moving car that
-    looks static; > 0: it pulls away, looking farther than it is); ``truth`` also records and writes the static-scene depth and
-    forward optical flow (:func:`dstdata.synth.drive.record_drive`; written by the writers
-    that carry them, vKITTI2's).  See :meth:`World.generate`."""
+    looks static; > 0: it pulls away, looking farther than it is); ``truth`` also records
+    and writes the static-scene depth and forward optical flow
+    (:func:`dstdata.synth.drive.record_drive`; written by the writers that carry them,
+    vKITTI2's).  See :meth:`World.generate`."""
 
     frames: int = 20
     sequences: int = 1
