@@ -116,7 +116,7 @@ def loss_curve(run: Path) -> list[float]:
 
 
 def main() -> None:
-    from dsttrain.config import parse_size
+    from dsttrain.train.config import parse_size
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", required=True, type=Path)
@@ -154,7 +154,7 @@ def main() -> None:
 
     torch.set_num_threads(args.threads)
     from dstdata.store import open_store
-    from dsttrain.config import TrainConfig
+    from dsttrain.train import TrainConfig
     from dsttrain.nets import DepthNet
     from dsttrain.predict import load_depth_net
     from dsttrain.train import train

@@ -12,8 +12,10 @@ import logging
 import sys
 from collections.abc import Callable, Sequence
 
+from dstdata._version import __version__
 from dstdata.cli_args import (
     ArgParser,
+    add_scheduler,
     existing_dir,
     existing_file,
     finite_float,
@@ -53,26 +55,6 @@ def _progress(total: int, desc: str, unit: str = "frame") -> Callable[[int], Non
     return step
 
 
-def _add_scheduler(p: argparse.ArgumentParser) -> None:
-    """``--scheduler``: one Dask task per shard (``dstdata.scheduler``); the command plans,
-    holds the write lease and commits."""
-    p.add_argument(
-        "--scheduler",
-        type=_scheduler,
-        help="run one Dask task per shard: local[:N] (N worker processes here) or "
-        "tcp://HOST:PORT (a running scheduler; needs the 'dask' extra)",
-    )
-
-
-def _scheduler(text: str) -> object:
-    from dstdata.scheduler import parse_scheduler
-
-    try:
-        return parse_scheduler(text)
-    except UsageError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-
-
 # -- info ---------------------------------------------------------------------------------
 def _add_info(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("info", help="one table of the store's domains")
@@ -84,8 +66,8 @@ def _add_info(sub: argparse._SubParsersAction) -> None:
 def _cmd_info(args: argparse.Namespace) -> int:
     from dataclasses import asdict
 
-    from dstdata.info import format_table, summarize
     from dstdata.store import open_store
+    from dstdata.view.info import format_table, summarize
 
     store = open_store(args.store)
     rows = summarize(store)
@@ -229,18 +211,35 @@ def _add_ingest(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--depth",
-        help="which ground truth when the dataset has several (kitti: velodyne | annotated)",
+        help="which ground truth when the dataset has several (kitti: velodyne | annotated; "
+        "waymo: lidar | projection)",
     )
     p.add_argument(
         "--lidar-compensation", choices=("none", "ego"),
         help="move each LiDAR return by the ego motion between its capture and the camera "
-        "trigger (kitti raw; default ego there, docs/sources/kitti.md)",
+        "trigger (kitti raw; default ego there, docs/sources/kitti.md; waymo: the TOP laser's "
+        "per-pixel poses)",
+    )
+    p.add_argument(
+        "--test-fraction", type=open_interval(0, 1), metavar="F",
+        help="vkitti2: the last F of each sequence's frames are split test, the rest train "
+        "(the paper: 0.1), whatever --split selects",
+    )
+    p.add_argument(
+        "--sweeps", action="store_true",
+        help="nuscenes: depth on the camera's non-keyframe images too, from the LiDAR sweep "
+        "nearest in time (docs/sources/nuscenes.md)",
+    )
+    p.add_argument(
+        "--hood", choices=("crop", "keep"),
+        help="cityscapes: crop (default) the bottom quarter showing the ego car's hood, or keep "
+        "it (docs/sources/cityscapes.md)",
     )
     p.add_argument(
         "--workers", type=positive_int, default=1,
         help="decoding processes (default %(default)s)",
     )
-    _add_scheduler(p)
+    add_scheduler(p)
     p.add_argument("--limit", type=positive_int, help="ingest only the first N planned frames")
     p.add_argument(
         "--on-error",
@@ -251,6 +250,12 @@ def _add_ingest(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--shard-frames", type=positive_int, default=16,
         help="frames per shard (default %(default)s)",
+    )
+    p.add_argument(
+        "--image-codec", choices=("lossless", "source"),
+        help="source: keep each image file as the dataset ships it (JPEG/PNG bytes, decoded "
+        "on read); lossless: store decoded pixels (default: source for JPEG datasets, "
+        "lossless for PNG ones; docs/store-format.md)",
     )
     p.add_argument("--overwrite", action="store_true", help="replace an existing domain")
     p.set_defaults(handler=_cmd_ingest)
@@ -269,6 +274,9 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
         split_file=Path(args.split_file) if args.split_file else None,
         depth=args.depth,
         lidar_compensation=args.lidar_compensation,
+        test_fraction=args.test_fraction,
+        sweeps=args.sweeps,
+        hood=args.hood,
     )
     source = open_source(args.dataset, args.root, options)
     store = create_store(args.store)
@@ -286,6 +294,7 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
         progress=_progress(planned, f"ingest {args.dataset}"),
         refs=refs,
         scheduler=args.scheduler,
+        image_codec=args.image_codec,
     )
     if res.unchanged:
         print(
@@ -317,12 +326,27 @@ def _add_adjust(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--method", choices=METHODS, default="fov")
     p.add_argument("--split", help="adjust only frames of this split")
     p.add_argument("--workers", type=positive_int, default=1, help="processes, one shard each")
-    _add_scheduler(p)
+    add_scheduler(p)
     for name in ("fx", "fy", "cx", "cy"):
         kind = positive_float if name.startswith("f") else finite_float
         p.add_argument(f"--{name}", type=kind, help=f"explicit canvas {name} (px, at --size)")
+    p.add_argument(
+        "--image-codec", type=_adjust_image_codec, default="lossless", metavar="lossless|jpeg:Q",
+        help="lossless: store the adjusted pixels (zstd-1); jpeg:Q: a JPEG of quality Q "
+        "(1-100, 4:4:4) per frame (default %(default)s)",
+    )
     p.add_argument("--overwrite", action="store_true", help="replace an existing domain")
     p.set_defaults(handler=_cmd_adjust)
+
+
+def _adjust_image_codec(text: str) -> str:
+    from dstdata.store.codecs import resolve_image_codec
+
+    try:
+        resolve_image_codec(text, allowed=("lossless", "jpeg"))
+    except UsageError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return text
 
 
 def _cmd_adjust(args: argparse.Namespace) -> int:
@@ -354,6 +378,7 @@ def _cmd_adjust(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         progress=_progress(n, f"adjust {args.source}"),
         scheduler=args.scheduler,
+        image_codec=args.image_codec,
     )
     k = res.canvas
     state = "already up to date" if res.unchanged else f"{res.written} shards written"
@@ -377,8 +402,8 @@ def _add_show(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_show(args: argparse.Namespace) -> int:
-    from dstdata.preview import save_preview
     from dstdata.store import open_store
+    from dstdata.view.preview import save_preview
 
     domain = open_store(args.store).domain(args.domain)
     if args.index >= len(domain):
@@ -530,7 +555,7 @@ def _add_segment(sub: argparse._SubParsersAction) -> None:
         help="processes, one session each",
     )
     p.add_argument("--overwrite", action="store_true", help="replace layers with other content")
-    _add_scheduler(p)
+    add_scheduler(p)
     p.set_defaults(handler=_cmd_segment)
 
 
@@ -592,7 +617,7 @@ def _add_masks(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", default="masks/motion", help="layer to write (default masks/motion)")
     p.add_argument("--overwrite", action="store_true", help="replace a layer with other content")
-    _add_scheduler(p)
+    add_scheduler(p)
     p.set_defaults(handler=_cmd_masks)
 
 
@@ -654,7 +679,7 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     from dstdata.demo import run_demo
-    from dstdata.info import format_table
+    from dstdata.view.info import format_table
 
     rows, findings, preview = run_demo(
         args.out,
@@ -768,6 +793,40 @@ def _cmd_lease_break(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- serve --------------------------------------------------------------------------------
+def _add_serve(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "serve",
+        help="browse a store in a web browser: domains, frame grid, overlays (read-only)",
+        description="Serve a local web page to browse STORE: its domains and intrinsics, a "
+        "frame grid, and per frame the RGB with depth, valid, masks, segmentation and "
+        "prediction layers as overlays and LiDAR depth as points. Read-only.",
+        epilog="example: dstdata serve store --port 8000  (then open http://127.0.0.1:8000/)",
+    )
+    p.add_argument("store", help="store path or fsspec URL")
+    p.add_argument("--port", type=non_negative_int, default=8000,
+                   help="TCP port to listen on; 0 picks a free one (default: %(default)s)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to bind; anything but loopback exposes the store to the "
+                   "network (default: %(default)s)")
+    p.set_defaults(handler=_cmd_serve)
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    from dstdata.view.serve import make_server
+
+    server = make_server(args.store, host=args.host, port=args.port)
+    print(f"serving {server.browser.store.url} at {server.url} (Ctrl-C stops)", flush=True)
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        print(f"interrupted: stopped serving {server.browser.store.url}", file=sys.stderr)
+        return 130
+    finally:
+        server.server_close()
+    return 0
+
+
 COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_adjust,
     _add_demo,
@@ -778,6 +837,7 @@ COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_masks,
     _add_repair,
     _add_segment,
+    _add_serve,
     _add_show,
     _add_validate,
     _add_synth,
@@ -786,6 +846,7 @@ COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
 
 def build_parser() -> argparse.ArgumentParser:
     parser = ArgParser(prog="dstdata", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"dstdata {__version__}")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="log more (-vv: debug)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add in COMMANDS:

@@ -27,6 +27,8 @@ from typing import NoReturn, TypeVar
 __all__ = [
     "DEVICES",
     "ArgParser",
+    "add_scheduler",
+    "byte_size",
     "existing_dir",
     "existing_file",
     "factor",
@@ -41,6 +43,7 @@ __all__ = [
     "positive_float",
     "positive_int",
     "probability",
+    "scheduler_spec",
     "size_hxw",
     "size_hxw32",
     "size_wxh",
@@ -109,6 +112,24 @@ def _bounded(parse: Callable[[str, str], N], text: str, expected: str,
 def positive_int(text: str) -> int:
     """An integer >= 1 (a count of frames, steps, workers, …)."""
     return _bounded(_int, text, "an integer >= 1", lambda v: v >= 1)
+
+
+_UNITS = {"": 1, "K": 10**3, "M": 10**6, "G": 10**9, "T": 10**12,
+          "KI": 2**10, "MI": 2**20, "GI": 2**30, "TI": 2**40}
+
+
+@_validator("byte_size", ("0", "-5G", "1.5.G", "12X", "G"))
+def byte_size(text: str) -> int:
+    """A positive number of bytes: ``800000000``, ``800M``, ``50G``, ``1.5T`` (powers of
+    1000) or ``512Mi``/``2Gi`` (powers of 1024); a trailing ``B`` is allowed."""
+    m = re.fullmatch(r"\s*(\d+(?:\.\d+)?)\s*([KMGT]i?)?[bB]?\s*", text, flags=re.IGNORECASE)
+    expected = "a positive byte count such as 800M, 50G or 2Gi"
+    if m is None:
+        _fail(text, expected)
+    value = int(float(m.group(1)) * _UNITS[(m.group(2) or "").upper()])
+    if value < 1:
+        _fail(text, expected)
+    return value
 
 
 @_validator("non_negative_int", ("-1", "1.5", "x"))
@@ -267,3 +288,26 @@ def output_dir(text: str) -> str:
     if not os.path.isdir(folder):
         _fail(text, f"a folder to write ({folder} is a file)")
     return text
+
+
+def scheduler_spec(text: str) -> object:
+    """A ``--scheduler`` value, ``local[:N]`` or ``tcp://HOST:PORT``, parsed into a
+    :class:`dstdata.scheduler.SchedulerSpec`."""
+    from dstdata.errors import UsageError
+    from dstdata.scheduler import parse_scheduler
+
+    try:
+        return parse_scheduler(text)
+    except UsageError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def add_scheduler(p: argparse.ArgumentParser) -> None:
+    """``--scheduler``: one Dask task per shard (``dstdata.scheduler``); the command plans,
+    holds the write lease and commits."""
+    p.add_argument(
+        "--scheduler",
+        type=scheduler_spec,
+        help="run one Dask task per shard: local[:N] (N worker processes here) or "
+        "tcp://HOST:PORT (a running scheduler; needs the 'dask' extra)",
+    )

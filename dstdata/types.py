@@ -22,7 +22,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from dstdata.errors import IntrinsicsError, PoseError, ShapeError
 
-__all__ = ["DEPTH_KINDS", "Frame", "Intrinsics", "Pose"]
+__all__ = ["DEPTH_KINDS", "DISTORTION_MODELS", "NO_DISTORTION", "Distortion", "EncodedImage",
+           "Frame", "Intrinsics", "Pose", "focal_from_fov", "fov_deg"]
 
 #: What a frame's depth array holds: sparse LiDAR returns, a dense render/annotation, nothing.
 DEPTH_KINDS = ("lidar", "dense", "none")
@@ -33,6 +34,73 @@ DEPTH_KINDS = ("lidar", "dense", "none")
 _PRINCIPAL_POINT_SLACK = 0.5
 
 
+#: Lens models and their coefficient names, in the order the coefficients are stored.
+#: ``radtan`` is OpenCV's radial-tangential (Brown–Conrady) model on normalised coordinates
+#: (see :mod:`dstdata.lens`); ``none`` is the ideal pinhole.
+DISTORTION_MODELS: dict[str, tuple[str, ...]] = {
+    "none": (),
+    "radtan": ("k1", "k2", "p1", "p2", "k3"),
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Distortion:
+    """A lens distortion model: ``model`` (a key of :data:`DISTORTION_MODELS`) and its
+    ``coeffs`` in that model's order (dimensionless, on normalised image coordinates).
+
+    The convention is stated once, in :mod:`dstdata.lens`: ``radtan`` maps an undistorted
+    normalised point ``(x, y) = (X/Z, Y/Z)`` to the distorted one exactly as OpenCV's
+    ``projectPoints`` does with ``distCoeffs = (k1, k2, p1, p2, k3)``; pixels are then
+    ``u = fx·x_d + cx``, ``v = fy·y_d + cy`` with pixel centres at integer coordinates.
+
+    >>> Distortion("radtan", (-0.1, 0.01, 0.0, 0.0, 0.0)).names
+    ('k1', 'k2', 'p1', 'p2', 'k3')
+    >>> Distortion().is_identity, Distortion("radtan", (0.0,) * 5).is_identity
+    (True, True)
+    """
+
+    model: str = "none"
+    coeffs: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        names = DISTORTION_MODELS.get(self.model)
+        if names is None:
+            raise IntrinsicsError(
+                f"distortion model {self.model!r} is not known; expected one of "
+                f"{sorted(DISTORTION_MODELS)}"
+            )
+        coeffs = tuple(float(c) for c in self.coeffs)
+        if len(coeffs) != len(names):
+            raise IntrinsicsError(
+                f"distortion model {self.model!r} takes {len(names)} coefficients "
+                f"{names}, got {len(coeffs)}: {list(coeffs)}"
+            )
+        bad = [f"{n}={c!r}" for n, c in zip(names, coeffs, strict=True) if not math.isfinite(c)]
+        if bad:
+            raise IntrinsicsError(
+                f"distortion {self.model}: {', '.join(bad)}; expected finite coefficients"
+            )
+        object.__setattr__(self, "coeffs", coeffs)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The coefficient names of :attr:`model`, in storage order."""
+        return DISTORTION_MODELS[self.model]
+
+    @property
+    def is_identity(self) -> bool:
+        """True when the model changes no point (``none``, or every coefficient 0)."""
+        return all(c == 0.0 for c in self.coeffs)
+
+    def as_dict(self) -> dict[str, float]:
+        """``{name: coefficient}``."""
+        return dict(zip(self.names, self.coeffs, strict=True))
+
+
+#: The ideal pinhole: no distortion.
+NO_DISTORTION = Distortion()
+
+
 def _finite_positive(name: str, value: float, what: str) -> float:
     value = float(value)
     if not math.isfinite(value) or value <= 0:
@@ -40,12 +108,41 @@ def _finite_positive(name: str, value: float, what: str) -> float:
     return value
 
 
+def fov_deg(focal_px: float, size_px: float) -> float:
+    """Field of view ``2·atan(size / (2·focal))`` in degrees.
+
+    A focal length of half the image size is a 90° field of view:
+
+    >>> fov_deg(500.0, 1000)
+    90.0
+    """
+    if focal_px <= 0:
+        raise IntrinsicsError(f"focal={focal_px!r} px, expected > 0")
+    return math.degrees(2.0 * math.atan(size_px / (2.0 * focal_px)))
+
+
+def focal_from_fov(fov_deg_value: float, size_px: float) -> float:
+    """Focal length in pixels that gives ``fov_deg_value`` degrees over ``size_px`` pixels.
+
+    >>> round(focal_from_fov(90.0, 1000), 9)
+    500.0
+    >>> round(fov_deg(focal_from_fov(47.3, 1936), 1936), 9)
+    47.3
+    """
+    if not 0 < fov_deg_value < 180:
+        raise IntrinsicsError(f"fov={fov_deg_value!r}°, expected 0 < fov < 180")
+    return size_px / (2.0 * math.tan(math.radians(fov_deg_value) / 2.0))
+
+
 @dataclass(frozen=True, slots=True)
 class Intrinsics:
-    """Pinhole intrinsics in pixels of the stored image.
+    """Camera intrinsics in pixels of the stored image.
 
     ``fx, fy`` focal lengths (px), ``cx, cy`` principal point (px, pixel centres at integer
-    coordinates), ``width, height`` image size (px).
+    coordinates), ``width, height`` image size (px), ``distortion`` the lens model
+    (:class:`Distortion`; the ideal pinhole by default).  A distorted camera must be
+    invertible over its whole image: its radial map must keep increasing out to the image's
+    farthest corner (:func:`dstdata.lens.check_monotonic`), or the intrinsics are rejected.
     """
 
     fx: float
@@ -54,6 +151,14 @@ class Intrinsics:
     cy: float
     width: int
     height: int
+    distortion: Distortion = NO_DISTORTION
+
+    def __repr__(self) -> str:
+        text = (f"Intrinsics(fx={self.fx!r}, fy={self.fy!r}, cx={self.cx!r}, cy={self.cy!r}, "
+                f"width={self.width!r}, height={self.height!r}")
+        if self.distortion.model != "none":
+            text += f", distortion={self.distortion!r}"
+        return text + ")"
 
     def __post_init__(self) -> None:
         what = "Intrinsics"
@@ -75,9 +180,28 @@ class Intrinsics:
                     f"expected a value in [{lo:g}, {hi:g}] (near the image centre {size / 2:g})"
                 )
             object.__setattr__(self, name, v)
+        if not isinstance(self.distortion, Distortion):
+            raise IntrinsicsError(
+                f"{what}: distortion={self.distortion!r}, expected a Distortion"
+            )
+        if not self.distortion.is_identity:
+            from dstdata.lens import check_monotonic
+
+            check_monotonic(self)
+
+    @property
+    def is_pinhole(self) -> bool:
+        """True when the lens model changes no point (no distortion, or all coefficients 0)."""
+        return self.distortion.is_identity
+
+    def pinhole(self) -> Intrinsics:
+        """The same K without distortion (the camera ``adjust`` undistorts onto)."""
+        return Intrinsics(self.fx, self.fy, self.cx, self.cy, self.width, self.height)
 
     @classmethod
-    def from_matrix(cls, K: ArrayLike, width: int, height: int) -> Intrinsics:
+    def from_matrix(
+        cls, K: ArrayLike, width: int, height: int, distortion: Distortion = NO_DISTORTION
+    ) -> Intrinsics:
         """Build from a 3×3 (or 3×4 projection) matrix whose skew is zero."""
         m = np.asarray(K, dtype=np.float64)
         if m.shape not in ((3, 3), (3, 4)):
@@ -88,28 +212,22 @@ class Intrinsics:
             )
         if abs(m[0, 1]) > 1e-9 * max(abs(m[0, 0]), 1.0):
             raise IntrinsicsError(f"intrinsics matrix has skew K[0,1]={m[0, 1]!r}, expected 0")
-        return cls(m[0, 0], m[1, 1], m[0, 2], m[1, 2], width, height)
+        return cls(m[0, 0], m[1, 1], m[0, 2], m[1, 2], width, height, distortion)
 
     @classmethod
     def from_fov(cls, fov_x_deg: float, width: int, height: int) -> Intrinsics:
         """Square pixels, centred principal point, horizontal FOV in degrees."""
-        from dstdata.camera import focal_from_fov
-
         f = focal_from_fov(fov_x_deg, width)
         return cls(f, f, (width - 1) / 2, (height - 1) / 2, width, height)
 
     @property
     def fov_x_deg(self) -> float:
         """Horizontal field of view ``2·atan(W / (2·fx))`` in degrees."""
-        from dstdata.camera import fov_deg
-
         return fov_deg(self.fx, self.width)
 
     @property
     def fov_y_deg(self) -> float:
         """Vertical field of view ``2·atan(H / (2·fy))`` in degrees."""
-        from dstdata.camera import fov_deg
-
         return fov_deg(self.fy, self.height)
 
     @property
@@ -123,24 +241,10 @@ class Intrinsics:
             [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=np.float64
         )
 
-    def resized(self, width: int, height: int) -> Intrinsics:
-        """Intrinsics of the image resized to ``width × height`` (``camera.resize_intrinsics``)."""
-        from dstdata.camera import resize_intrinsics
-
-        return resize_intrinsics(self, width, height)
-
-    def scaled(self, factor: float) -> Intrinsics:
-        """Intrinsics after resizing by ``factor`` on both axes (size rounded to integers)."""
-        return self.resized(round(self.width * factor), round(self.height * factor))
-
-    def cropped(self, x0: int, y0: int, width: int, height: int) -> Intrinsics:
-        """Intrinsics of the ``width × height`` crop whose top-left pixel is ``(x0, y0)``."""
-        from dstdata.camera import crop_intrinsics
-
-        return crop_intrinsics(self, x0, y0, width, height)
-
-    def to_dict(self) -> dict[str, float | int]:
-        return {
+    def to_dict(self) -> dict[str, Any]:
+        """``fx fy cx cy width height``, plus ``distortion_model`` and ``distortion`` (the
+        coefficient list) when the lens model is not ``none``."""
+        d: dict[str, Any] = {
             "fx": self.fx,
             "fy": self.fy,
             "cx": self.cx,
@@ -148,11 +252,17 @@ class Intrinsics:
             "width": self.width,
             "height": self.height,
         }
+        if self.distortion.model != "none":
+            d["distortion_model"] = self.distortion.model
+            d["distortion"] = list(self.distortion.coeffs)
+        return d
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Intrinsics:
         try:
-            return cls(d["fx"], d["fy"], d["cx"], d["cy"], d["width"], d["height"])
+            dist = Distortion(d.get("distortion_model") or "none",
+                              tuple(d.get("distortion") or ()))
+            return cls(d["fx"], d["fy"], d["cx"], d["cy"], d["width"], d["height"], dist)
         except KeyError as e:
             raise IntrinsicsError(
                 f"intrinsics record lacks field {e.args[0]!r}; "
@@ -312,13 +422,29 @@ def _check_plane(name: str, arr: NDArray[Any] | None, shape: tuple[int, ...], wh
 
 
 @dataclass(frozen=True, slots=True, eq=False)
+class EncodedImage:
+    """An image file's bytes exactly as the dataset ships them (``format`` ``"jpeg"`` or
+    ``"png"``) and ``decoded``, the ``(H, W, 3)`` uint8 RGB array they decode to
+    (:func:`dstdata.imagefile.decode`).  A :class:`Frame` whose ``image`` is that very array
+    carries it as ``image_file``, so a store can keep the file's bytes instead of the pixels
+    (the ``source`` image codec)."""
+
+    data: bytes
+    format: str
+    decoded: NDArray[np.uint8]
+
+
+@dataclass(frozen=True, slots=True, eq=False)
 class Frame:
     """One camera frame with its ground truth and provenance.
 
     Arrays: ``image`` ``(H, W, 3)`` uint8 RGB; ``depth`` ``(H, W)`` float32 z-depth in metres,
     0 = invalid; ``semantic`` ``(H, W)`` uint8 Cityscapes trainIds (255 = ignore);
     ``instance`` ``(H, W)`` uint16 (0 = none); ``motion`` ``(H, W)`` uint8 (1 = moving).
-    ``H, W`` equal ``intrinsics.height, intrinsics.width``.
+    ``H, W`` equal ``intrinsics.height, intrinsics.width``.  ``image_file``: the file
+    ``image`` was decoded from (:class:`EncodedImage`), when the adapter read one; it is
+    dropped when ``image`` is not the array it decoded to (e.g. ``dataclasses.replace`` with
+    a warped image), so it never describes other pixels.
     """
 
     image: NDArray[np.uint8]
@@ -338,6 +464,7 @@ class Frame:
     split: str = ""
     source_files: tuple[str, ...] = ()
     extra: Mapping[str, Any] = field(default_factory=dict)
+    image_file: EncodedImage | None = None
 
     @property
     def name(self) -> str:
@@ -355,6 +482,8 @@ class Frame:
                 actual=(img.shape, str(img.dtype)),
                 expected=((h, w, 3), "uint8"),
             )
+        if self.image_file is not None and self.image_file.decoded is not img:
+            object.__setattr__(self, "image_file", None)  # the pixels are not that file's
         _check_plane("depth", self.depth, (h, w), where)
         _check_plane("semantic", self.semantic, (h, w), where)
         _check_plane("instance", self.instance, (h, w), where)

@@ -60,6 +60,8 @@ from numpy.typing import NDArray
 from dstdata.cli_args import (
     DEVICES,
     ArgParser,
+    add_scheduler,
+    byte_size,
     existing_file,
     factor,
     non_negative_int,
@@ -70,6 +72,7 @@ from dstdata.cli_args import (
     size_hxw32,
 )
 from dstdata.errors import DstDataError, InvalidValueError, MissingFileError, UsageError
+from dsttrain._version import __version__
 from dsttrain.metrics import CROPS, evaluate_depth
 from dsttrain.pipeline.cli import build_demo, build_run, cmd_demo, cmd_run
 from dsttrain.scale import fit_scale
@@ -362,6 +365,11 @@ def _build_train(p: argparse.ArgumentParser) -> None:
                    help="also checkpoint every N steps")
     p.add_argument("--init", default=None, type=existing_file, metavar="CHECKPOINT",
                    help="start from this checkpoint's networks (a fine-tune; fresh Adam)")
+    p.add_argument("--cache", default=None, metavar="DIR",
+                   help="read a remote store (s3://…) through this local folder (whole files)")
+    p.add_argument("--cache-max-bytes", type=byte_size, default=None, metavar="SIZE",
+                   help="bound the --cache folder (e.g. 50G, 800M); least recently used files "
+                   "are evicted (default: unbounded)")
     p.add_argument("--resume", action="store_true", help="continue RUN from its last.pt")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -374,8 +382,8 @@ def _csv_list(text: str, flag: str) -> list[str]:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from dsttrain.config import TrainConfig  # local: torch is slow to import
     from dsttrain.train import train
+    from dsttrain.train.config import TrainConfig  # local: torch is slow to import
 
     weights = None
     if args.domain_weights is not None:
@@ -394,7 +402,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         pose_weights=args.pose_weights, max_depth=args.max_depth, domain_weights=weights,
         augment=not args.no_augment, seed=args.seed, deterministic=args.deterministic,
         device=args.device, workers=args.workers, checkpoint_every=args.checkpoint_every,
-        init=args.init,
+        init=args.init, cache=args.cache, cache_max_bytes=args.cache_max_bytes,
     )
     result = train(config, resume=args.resume, progress=not args.no_progress)
     if result.checkpoint is not None:  # rank 0
@@ -417,9 +425,7 @@ def _build_predict(p: argparse.ArgumentParser) -> None:
                    help="network input size (default: the run's training size)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing layer")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    from dstdata.cli import _add_scheduler
-
-    _add_scheduler(p)
+    add_scheduler(p)
 
 
 def _cmd_predict(args: argparse.Namespace) -> int:
@@ -503,6 +509,7 @@ COMMANDS: dict[str, tuple[str, Builder, Command]] = {
 def build_parser() -> argparse.ArgumentParser:
     """The ``dsttrain`` parser: one subparser per :data:`COMMANDS` entry."""
     parser = ArgParser(prog="dsttrain", description=__doc__.split("\n")[0])
+    parser.add_argument("--version", action="version", version=f"dsttrain {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     for name, (text, build, handler) in COMMANDS.items():
         p = sub.add_parser(name, help=text, description=text)

@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -16,11 +17,11 @@ from dstdata.store import Store, create_store, open_store, spec_for_frames, writ
 from dstdata.testing import make_frame, make_frames
 from dstdata.types import Intrinsics
 from dstdata.validate import validate_store
-from dsttrain.checkpoint import file_sha256
 from dsttrain.cli import main
-from dsttrain.config import TrainConfig
 from dsttrain.predict import PRODUCER, load_depth_net, predict
 from dsttrain.train import train
+from dsttrain.train.checkpoint import file_sha256
+from dsttrain.train.config import TrainConfig
 
 
 @pytest.fixture(autouse=True)
@@ -58,10 +59,10 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Store, Path]:
 
 
 def _expected(net: torch.nn.Module, image: np.ndarray, max_depth: float) -> np.ndarray:
-    """Independent: shrink to 64×64 (antialiased bilinear), net, bilinear back, metres."""
-    x = torch.from_numpy(image).permute(2, 0, 1)[None].float() / 255
-    x = F.interpolate(x, size=(64, 64), mode="bilinear", align_corners=False,
-                      antialias=True).clamp(0, 1)
+    """Independent: shrink to 64×64 as the training samples are (OpenCV's area filter on the
+    uint8 image), net, bilinear back, metres."""
+    small = cv2.resize(image, (64, 64), interpolation=cv2.INTER_AREA)
+    x = torch.from_numpy(small).permute(2, 0, 1)[None].float() / 255
     with torch.no_grad():
         d = net(x)[0]
     d = F.interpolate(d, size=image.shape[:2], mode="bilinear", align_corners=False)
