@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dstdata.errors import InvalidValueError
-from dstdata.lens import undistort
+from dstdata.lens import project_distorted, undistort
 from dstdata.synth import raycast as rc
 from dstdata.synth.recording import CameraSpec, LidarSpec
 from dstdata.synth.textures import (
@@ -438,16 +438,7 @@ class World:
         """
         k = camera.intrinsics
         w, h = k.width, k.height
-        if k.is_pinhole:
-            raw, _, inv_norm = rc.cast_pinhole(
-                world_T_camera.translation, world_T_camera.rotation,
-                (k.fx, k.fy, k.cx, k.cy, w, h), self._scene(t_s))
-        else:
-            uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-            n = undistort(k, np.stack([uu.ravel(), vv.ravel()], axis=1))
-            raw, _, inv_norm = rc.cast_camera(
-                world_T_camera.translation, world_T_camera.rotation,
-                n[:, 0].reshape(h, w), n[:, 1].reshape(h, w), self._scene(t_s))
+        raw, inv_norm = self._cast_pixels(camera, world_T_camera, self._scene(t_s))
         hits = self._label(raw)
         z = np.where(np.isfinite(hits.distance), hits.distance * inv_norm, 0.0)
         depth = z.astype(np.float32).reshape(h, w)
@@ -455,15 +446,34 @@ class World:
         image = to_uint8(rgb).reshape(h, w, 3)
         return image, depth, hits.semantic.reshape(h, w), hits.instance.reshape(h, w)
 
+    @staticmethod
+    def _cast_pixels(camera: CameraSpec, world_T_camera: Pose,
+                     scene: rc.Scene) -> tuple[rc.Hits, F64]:
+        """The ray of every pixel centre of ``camera`` (undistorted first for a lens with
+        distortion) cast into ``scene``: hits and ``1/|ray|`` (N = H·W, row-major)."""
+        k = camera.intrinsics
+        w, h = k.width, k.height
+        if k.is_pinhole:
+            raw, _, inv_norm = rc.cast_pinhole(
+                world_T_camera.translation, world_T_camera.rotation,
+                (k.fx, k.fy, k.cx, k.cy, w, h), scene)
+        else:
+            uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+            n = undistort(k, np.stack([uu.ravel(), vv.ravel()], axis=1))
+            raw, _, inv_norm = rc.cast_camera(
+                world_T_camera.translation, world_T_camera.rotation,
+                n[:, 0].reshape(h, w), n[:, 1].reshape(h, w), scene)
+        return raw, inv_norm
+
     def static_depth(self, camera: CameraSpec, world_T_camera: Pose,
                      t_s: float) -> NDArray[np.float32]:
         """``(H, W)`` float32 z-depth (m, 0 = sky) of the scene with every moving vehicle
         removed: what :meth:`render` would give if the traffic were not there (the road,
-        parked cars and facades behind each moving vehicle)."""
+        parked cars and facades behind each moving vehicle); the same rays as the render,
+        any lens."""
         k = camera.intrinsics
-        raw, _, inv_norm = rc.cast_pinhole(
-            world_T_camera.translation, world_T_camera.rotation,
-            (k.fx, k.fy, k.cx, k.cy, k.width, k.height), self._scene(t_s, static_only=True))
+        raw, inv_norm = self._cast_pixels(camera, world_T_camera,
+                                          self._scene(t_s, static_only=True))
         z = np.where(np.isfinite(raw.distance), raw.distance * inv_norm, 0.0)
         return z.astype(np.float32).reshape(k.height, k.width)
 
@@ -478,15 +488,15 @@ class World:
         The surface point seen at pixel centre ``(u, v)`` at ``t_s`` moves with its
         primitive (a vehicle at its velocity, for ``t_next_s − t_s``; everything else stays)
         and is projected into the camera at its next pose: ``flow = (u', v') − (u, v)``,
-        ego-motion and object motion together, as optical flow ground truth is.  Invalid
+        ego-motion and object motion together, as optical flow ground truth is (through the
+        lens model when the camera has distortion: the render's rays, then
+        :func:`dstdata.lens.project_distorted`).  Invalid
         where the pixel sees the sky or the point is not in front of the next camera.
         Occlusion at the next instant is not checked (the point may be hidden there).
         """
         k = camera.intrinsics
         w, h = k.width, k.height
-        raw, _, _ = rc.cast_pinhole(
-            world_T_camera.translation, world_T_camera.rotation,
-            (k.fx, k.fy, k.cx, k.cy, w, h), self._scene(t_s))
+        raw, _ = self._cast_pixels(camera, world_T_camera, self._scene(t_s))
         hit = np.isfinite(raw.distance)
         vel = np.zeros((raw.distance.shape[0], 3))
         box = raw.kind == rc.KIND_BOX
@@ -495,9 +505,14 @@ class World:
         pc = (moved - world_T_camera_next.translation) @ world_T_camera_next.rotation
         z = pc[:, 2]
         front = hit & (z > 1e-6)
-        zs = np.where(front, z, 1.0)
-        u1 = k.fx * pc[:, 0] / zs + k.cx
-        v1 = k.fy * pc[:, 1] / zs + k.cy
+        if k.is_pinhole:
+            zs = np.where(front, z, 1.0)
+            u1 = k.fx * pc[:, 0] / zs + k.cx
+            v1 = k.fy * pc[:, 1] / zs + k.cy
+        else:  # through the lens model (NaN where it cannot project)
+            uv1 = project_distorted(k, np.where(front[:, None], pc, 0.0))
+            front &= np.isfinite(uv1).all(axis=1)
+            u1, v1 = uv1[:, 0], uv1[:, 1]
         uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
         flow = np.stack([u1 - uu.ravel(), v1 - vv.ravel()], axis=1)
         flow[~front] = 0.0

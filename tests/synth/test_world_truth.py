@@ -308,3 +308,31 @@ def test_synth_cli_world_options(tmp_path: Path, capsys: pytest.CaptureFixture[s
     for bad in (["--oncoming-share", "1.5"], ["--lead-gap", "0"], ["--speed", "-1"]):
         with pytest.raises(SystemExit):
             main(["synth", "--format", "vkitti2", "--out", str(tmp_path / "x"), *bad])
+
+
+def test_truth_of_a_distorted_camera_follows_its_lens() -> None:
+    """A barrel lens: static depth and flow cast the same undistorted rays as the render, and
+    flow projects through the lens (zero for a still camera over a still street; moving
+    forward, the pixel lands where the next frame's render sees the same depth)."""
+    from dstdata.types import Distortion
+
+    lens = Distortion("radtan", (-0.28, 0.07, 0.0015, -0.001, 0.0))
+    k = Intrinsics(fx=40.0, fy=40.0, cx=31.5, cy=11.5, width=64, height=24, distortion=lens)
+    world = World.generate(2, n_moving=0, n_parked=10)
+    spec = CameraSpec("cam", k, camera_mount(height_m=1.6))
+    pose0 = Pose.from_rt(np.eye(3), [5.0, world.ego_lane_y, 0.0]) @ spec.vehicle_T_camera
+    _, depth, _, _ = world.render(spec, pose0, 0.0)
+    assert np.array_equal(world.static_depth(spec, pose0, 0.0), depth)  # nothing moves
+    flow, valid = world.optical_flow(spec, pose0, 0.0, pose0, 0.1)
+    assert valid.any() and np.abs(flow[valid]).max() < 1e-6
+    pose1 = Pose.from_rt(np.eye(3), [0.5, 0.0, 0.0]) @ pose0  # 0.5 m forward
+    flow, valid = world.optical_flow(spec, pose0, 0.0, pose1, 0.1)
+    _, depth1, _, _ = world.render(spec, pose1, 0.1)
+    road = valid & (np.arange(24)[:, None] > 16)  # near road: flows down and out
+    u = np.rint(np.arange(64)[None, :] + flow[..., 0]).astype(int)
+    v = np.rint(np.arange(24)[:, None] + flow[..., 1]).astype(int)
+    inside = road & (u >= 0) & (u < 64) & (v >= 0) & (v < 24)
+    assert inside.sum() > 50
+    z1 = depth1[v[inside], u[inside]]
+    z0 = depth[inside] - 0.5  # the camera moved 0.5 m along its axis (level camera)
+    assert np.median(np.abs(z1 - z0) / z0) < 0.05  # within a pixel's rounding on the road
