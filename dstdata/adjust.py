@@ -12,16 +12,16 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import multiprocessing as mp
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from dstdata.camera import resize_intrinsics
+from dstdata.camera import check_aspect, resize_intrinsics
 from dstdata.errors import UsageError
 from dstdata.fov import METHODS, adjust_frame
+from dstdata.scheduler import process_pool
 from dstdata.store import Domain, DomainSpec, DomainWriter, Store, open_store
 from dstdata.store.codecs import DEFAULT_CODECS, resolve_image_codec
 from dstdata.store.rows import row_frame, row_intrinsics
@@ -42,10 +42,20 @@ class AdjustResult:
     unchanged: bool = False
 
 
-def canvas_from_domain(domain: Domain, width: int, height: int) -> Intrinsics:
+def canvas_from_domain(domain: Domain, width: int, height: int, *,
+                       strict_aspect: bool = False, what: str = "--size") -> Intrinsics:
     """The reference camera of ``domain`` on a ``width × height`` canvas: the median of
-    every frame's intrinsics resized to that size."""
+    every frame's intrinsics resized to that size.  With ``strict_aspect`` (``dstdata
+    adjust`` unless ``--force-aspect``) a canvas whose aspect contradicts the domain's frames
+    (the other orientation, or pixels stretched by more than 25 %:
+    :func:`dstdata.camera.check_aspect`) is a :class:`UsageError` naming ``what`` (the option
+    that gave the size)."""
     rows = domain.frames.select(["fx", "fy", "cx", "cy", "width", "height"]).to_pylist()
+    if strict_aspect:
+        ref = (int(np.median([r["width"] for r in rows])),
+               int(np.median([r["height"] for r in rows])))
+        check_aspect((width, height), ref, what=what,
+                     reference_what=f"the target domain {domain.name!r}")
     ks = np.array(
         [
             [k.fx, k.fy, k.cx, k.cy]
@@ -208,7 +218,7 @@ def adjust_domain(
         size = max(1, min(4, -(-len(shards) // workers)))
         tasks = [(store.url, source, out, spec, shards[i : i + size], canvas, method)
                  for i in range(0, len(shards), size)]
-        with mp.get_context("spawn").Pool(min(workers, len(tasks))) as pool:
+        with process_pool(min(workers, len(tasks))) as pool:
             for n in pool.imap_unordered(_write_shards, tasks):
                 if progress is not None:
                     progress(n)

@@ -20,13 +20,16 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from dstdata.errors import ShapeError
+from dstdata.errors import ShapeError, UsageError
 from dstdata.types import Intrinsics, focal_from_fov, fov_deg
 
 __all__ = [
+    "ASPECT_TOLERANCE",
     "affine_between",
     "apply_affine",
+    "aspect_conflict",
     "backproject",
+    "check_aspect",
     "crop_intrinsics",
     "equal_fov_crop_size",
     "focal_from_fov",
@@ -35,6 +38,53 @@ __all__ = [
     "project",
     "resize_intrinsics",
 ]
+
+
+#: A size whose aspect ratio differs from its reference's by more than this factor (pixels
+#: stretched by more than 25 %), or whose orientation (landscape / portrait) is the other one,
+#: is taken for a mistake (a size written H×W where W×H is meant) unless forced.  The paper's
+#: own canvases stay well inside it (nuScenes 1600×900 on 800×488: 8 %).
+ASPECT_TOLERANCE = 1.25
+
+
+def _orientation(width: int, height: int) -> str:
+    return "landscape" if width > height else "portrait" if height > width else "square"
+
+
+def aspect_conflict(width: int, height: int, ref_width: int, ref_height: int) -> str | None:
+    """Why an image ``width × height`` cannot stand for a camera of ``ref_width ×
+    ref_height`` pixels (None when it can): the other orientation, or an aspect ratio more
+    than :data:`ASPECT_TOLERANCE` away.
+
+    >>> aspect_conflict(1024, 320, 1242, 375) is None
+    True
+    >>> aspect_conflict(320, 1024, 1242, 375)
+    'portrait (aspect 0.31) where the reference is landscape (aspect 3.31)'
+    """
+    a, ref = width / height, ref_width / ref_height
+    o, ro = _orientation(width, height), _orientation(ref_width, ref_height)
+    flipped = {o, ro} == {"landscape", "portrait"}
+    if not flipped and max(a / ref, ref / a) <= ASPECT_TOLERANCE:
+        return None
+    return f"{o} (aspect {a:.2f}) where the reference is {ro} (aspect {ref:.2f})"
+
+
+def check_aspect(size: tuple[int, int], reference: tuple[int, int], *, what: str,
+                 reference_what: str, force: bool = False,
+                 force_flag: str | None = "--force-aspect") -> None:
+    """:class:`UsageError` when ``size`` ``(W, H)`` contradicts the aspect of ``reference``
+    ``(W, H)`` (:func:`aspect_conflict`), unless ``force``.  The message names ``what`` (the
+    option or key that gave the size), the reference, the W×H convention, the swapped size
+    when that one fits, and ``force_flag`` (None: there is no override)."""
+    (w, h), (rw, rh) = size, reference
+    why = None if force else aspect_conflict(w, h, rw, rh)
+    if why is None:
+        return
+    swap = f"; did you mean {h}x{w}?" if aspect_conflict(h, w, rw, rh) is None else ""
+    raise UsageError(
+        f"{what} {w}x{h} is {why.replace('the reference', f'{reference_what} {rw}x{rh}')}: "
+        f"sizes are WxH, width first (docs/cli.md){swap}"
+        + (f" (to stretch the pixels on purpose: {force_flag})" if force_flag else ""))
 
 
 def resize_intrinsics(k: Intrinsics, width: int, height: int) -> Intrinsics:

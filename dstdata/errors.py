@@ -25,6 +25,7 @@
     │   └── LeaseHeldError                     another writer holds the domain's lease
     ├── ValidationError                        validate found problems (carries the findings)
     ├── SchedulerError                         --scheduler: Dask missing or scheduler unreachable
+    ├── MissingExtraError (ImportError)        an optional extra (s3, dask) is not installed
     └── UsageError                             a command asked for something impossible
 
 Every message says the value, what was expected and, where there is one, the fix; errors
@@ -33,6 +34,8 @@ catches :class:`DstDataError` at the boundary, prints ``TypeName: message`` and 
 """
 
 from __future__ import annotations
+
+from typing import ClassVar
 
 __all__ = [
     "ArrayNotFoundError",
@@ -46,6 +49,7 @@ __all__ = [
     "IntrinsicsError",
     "InvalidValueError",
     "LeaseHeldError",
+    "MissingExtraError",
     "MissingFileError",
     "ModelCardError",
     "PathEscapeError",
@@ -206,6 +210,32 @@ class ValidationError(DstDataError):
 
 class SchedulerError(DstDataError):
     """``--scheduler``: Dask distributed is not installed, or the scheduler cannot be reached."""
+
+
+class MissingExtraError(DstDataError, ImportError):
+    """What was asked needs a package of an optional extra that is not installed: the message
+    names the package and the ``pip install`` that brings it (``module`` and ``extra`` are
+    attributes; ``extra`` None for a package no extra of dst carries)."""
+
+    #: top-level module → the extra of the ``dst`` distribution that installs it
+    EXTRAS: ClassVar[dict[str, str]] = {"s3fs": "s3", "distributed": "dask", "dask": "dask"}
+
+    def __init__(self, what: str, *, module: str, extra: str | None = None) -> None:
+        extra = extra or self.EXTRAS.get(module.split(".")[0])
+        how = (f"pip install 'dst[{extra}]' (in a clone: pip install -e '.[{extra}]')"
+               if extra else f"pip install {module.split('.')[0]}")
+        super().__init__(f"{what} needs the package {module.split('.')[0]!r}, which is not "
+                         f"installed: {how}")
+        self.module, self.extra = module, extra
+
+    def __reduce__(self) -> tuple[object, ...]:
+        return (_rebuild_extra, (self.args[0], self.module, self.extra))
+
+
+def _rebuild_extra(message: str, module: str, extra: str | None) -> MissingExtraError:
+    err = MissingExtraError("", module=module, extra=extra)
+    err.args = (message,)
+    return err
 
 
 class UsageError(DstDataError):

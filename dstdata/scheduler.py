@@ -8,9 +8,9 @@ through a temporary name), so a task that Dask runs twice — its worker died mi
 writes the same bytes again.  A killed driver leaves the committed shards: rerunning the
 command resumes (see ``docs/scale-out.md``).
 
-``distributed`` is an optional dependency (``pip install -e '.[dask]'``); without it a
-``--scheduler`` fails with a :class:`SchedulerError` saying so, and every command still runs
-in-process.
+``distributed`` is an optional dependency (the ``dask`` extra: ``pip install 'dst[dask]'``);
+without it a ``--scheduler`` fails with a :class:`~dstdata.errors.MissingExtraError` naming the
+extra, and every command still runs in-process.
 
 How a command plugs in::
 
@@ -28,17 +28,19 @@ and writing without taking the lease (the driver holds it).
 from __future__ import annotations
 
 import logging
+import multiprocessing as mp
 import os
 import re
+import signal
 import uuid
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-from dstdata.errors import SchedulerError, UsageError
+from dstdata.errors import MissingExtraError, SchedulerError, UsageError
 
-__all__ = ["SchedulerSpec", "connect", "map_tasks", "parse_scheduler", "resolve"]
+__all__ = ["SchedulerSpec", "connect", "map_tasks", "parse_scheduler", "process_pool", "resolve"]
 
 log = logging.getLogger(__name__)
 
@@ -86,10 +88,27 @@ def parse_scheduler(text: str) -> SchedulerSpec:
     )
 
 
+def process_pool(workers: int, initializer: Callable[..., None] | None = None,
+                 initargs: tuple[Any, ...] = ()) -> Any:
+    """A ``spawn`` :class:`multiprocessing.pool.Pool` of ``workers`` processes on this host
+    (``--workers``) whose processes ignore Ctrl-C: a terminal's Ctrl-C (SIGINT) reaches the
+    whole process group, and only the parent, which holds the write lease and commits, stops
+    (terminating the pool when it unwinds), so the workers print nothing and the store keeps
+    what was committed.  ``initializer(*initargs)`` then runs in each worker."""
+    return mp.get_context("spawn").Pool(workers, _worker_init, (initializer, initargs))
+
+
+def _worker_init(initializer: Callable[..., None] | None, initargs: tuple[Any, ...]) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if initializer is not None:
+        initializer(*initargs)
+
+
 def resolve(scheduler: str | SchedulerSpec | Any) -> SchedulerSpec | Any:
     """``scheduler`` checked before any work starts: a string parsed
     (:class:`UsageError` when malformed), and Dask distributed importable
-    (:class:`SchedulerError` otherwise).  A ``Client`` is returned as it is."""
+    (:class:`MissingExtraError` naming the ``dask`` extra otherwise).  A ``Client`` is
+    returned as it is."""
     _distributed()
     return parse_scheduler(scheduler) if isinstance(scheduler, str) else scheduler
 
@@ -98,10 +117,8 @@ def _distributed() -> Any:
     try:
         import distributed
     except ImportError:
-        raise SchedulerError(
-            "--scheduler needs Dask distributed, which is not installed; install it with "
-            "pip install -e '.[dask]' (or run without --scheduler)"
-        ) from None
+        raise MissingExtraError("--scheduler (one Dask task per shard; or run without it)",
+                                module="distributed", extra="dask") from None
     return distributed
 
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import multiprocessing as mp
 from collections import deque
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -27,6 +26,7 @@ from typing import Any
 from dstdata.errors import DstDataError, SourceError, UsageError
 from dstdata.ingest.frames import load_frame, skip_entry, skip_report
 from dstdata.ingest.provenance import source_provenance
+from dstdata.scheduler import process_pool
 from dstdata.sources.base import FrameRef, Source
 from dstdata.store import DomainSpec, Store
 from dstdata.store.codecs import resolve_image_codec
@@ -185,7 +185,7 @@ def _decoded(
 ) -> Iterator[tuple[int, Frame | None]]:
     """``(ref index, frame or None if skipped)`` for refs from ``start``, in order."""
     window = max(1, workers) * 4  # frames decoded ahead of the one the caller takes
-    pool = mp.get_context("spawn").Pool(workers) if workers > 1 else None
+    pool = process_pool(workers) if workers > 1 else None
     try:
         results: Iterator[Frame | DstDataError]
         if pool is None:

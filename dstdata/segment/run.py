@@ -27,7 +27,6 @@ the shard before the shard is written.
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
@@ -37,6 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dstdata.errors import ModelCardError, StoreError, UsageError
+from dstdata.scheduler import process_pool
 from dstdata.segment.card import IGNORE, Card, file_sha256, load_card
 from dstdata.segment.components import vehicle_components
 from dstdata.segment.decode import decode_instances, decode_semantic, paint_instances
@@ -340,7 +340,7 @@ def _write(engine: _Engine, job: _Job, writers: list[Any], workers: int,
         threads = max(1, (os.cpu_count() or 1) // workers)
         wjob = replace(job, threads=threads)
         engine.sem = engine.inst = None  # the parent's sessions are not needed any more
-        with mp.get_context("spawn").Pool(workers, _init_worker, (wjob,)) as pool:
+        with process_pool(workers, _init_worker, (wjob,)) as pool:
             for shard, (_, sem, inst, classes) in zip(shards, pool.imap(_work, ranges),
                                                       strict=True):
                 handle(shard, sem, inst, classes)

@@ -11,11 +11,18 @@ from typing import Any
 import fsspec
 from fsspec.implementations.local import LocalFileSystem
 
+from dstdata.errors import MissingExtraError, StoreError
+
 __all__ = ["StoreLocation", "sha256_hex"]
 
 
 def sha256_hex(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
+
+
+#: URL protocol → the fsspec backend package that reads it
+_BACKENDS = {"s3": "s3fs", "s3a": "s3fs", "gs": "gcsfs", "gcs": "gcsfs", "az": "adlfs",
+             "abfs": "adlfs"}
 
 
 @dataclass(frozen=True)
@@ -35,7 +42,16 @@ class StoreLocation:
         text = os.fspath(url)
         if "://" not in text:
             text = os.path.abspath(text)
-        fs, root = fsspec.core.url_to_fs(text)
+        try:
+            fs, root = fsspec.core.url_to_fs(text)
+        except ImportError as exc:  # the protocol's fsspec backend is not installed
+            proto = text.split("://", 1)[0]
+            module = _BACKENDS.get(proto)
+            if module is None:
+                raise StoreError(f"{text}: cannot open {proto}:// URLs here ({exc})") from None
+            raise MissingExtraError(f"the store {text}", module=module) from None
+        except ValueError as exc:  # "Protocol not known"
+            raise StoreError(f"{text}: not a path or a URL fsspec knows ({exc})") from None
         return cls(url=text, fs=fs, root=root.rstrip("/") or "/")
 
     @property

@@ -346,12 +346,14 @@ def release_lease(loc: StoreLocation, *parts: str) -> None:
         loc.remove(*parts)
 
 
-def check_staging_free(loc: StoreLocation, *parts: str) -> None:
-    """:class:`LeaseHeldError` when another live writer (or one on another host) holds the
-    lease in the staging folder ``parts``: its files must not be removed under it."""
+def check_staging_free(loc: StoreLocation, *parts: str, force: bool = False) -> None:
+    """:class:`LeaseHeldError` when another live writer (or, unless ``force``, one on another
+    host) holds the lease in the staging folder ``parts``: its files must not be removed
+    under it."""
     lease_at = (*parts, LEASE)
     current = read_lease(loc, lease_at)
-    if current is not None and lease_state(current) in ("alive", "unknown"):
+    refused = ("alive",) if force else ("alive", "unknown")
+    if current is not None and lease_state(current) in refused:
         raise LeaseHeldError(_held_error(loc, lease_at, current, f"{'/'.join(parts[1:])!r}"))
 
 

@@ -31,7 +31,7 @@ from dstdata.errors import (
 )
 from dstdata.store import reading
 from dstdata.store._fs import StoreLocation
-from dstdata.store.lock import check_staging_free, clear_staging, store_lock
+from dstdata.store.lock import check_staging_free, clear_staging, list_leases, store_lock
 from dstdata.store.reading import FrameBatch, load_table, quiet_zarr
 from dstdata.store.rows import row_frame, row_intrinsics
 from dstdata.store.schema import FORMAT_NAME, FORMAT_VERSION, parse_format_version
@@ -46,6 +46,20 @@ __all__ = ["MANIFEST", "Domain", "Store", "create_store", "open_store"]
 log = logging.getLogger(__name__)
 
 MANIFEST = "dst.json"
+
+
+#: what a store folder holds (docs/store-format.md); hidden files (``.dst.lock``,
+#: ``.DS_Store`` …) are not counted
+STORE_ENTRIES = frozenset({MANIFEST, "arrays.zarr", "tables", "staging", "reports", "layers",
+                           "layer-staging"})
+
+
+def _foreign_entries(loc: StoreLocation) -> list[str]:
+    """The entries of the store's folder that no store has (empty when it is absent)."""
+    if not loc.fs.isdir(loc.root):
+        return []
+    names = sorted(p.rstrip("/").rsplit("/", 1)[-1] for p in loc.fs.ls(loc.root, detail=False))
+    return [n for n in names if n not in STORE_ENTRIES and not n.startswith(".")]
 
 
 def _dumps(obj: Any) -> bytes:
@@ -112,6 +126,14 @@ class Store:
             )
         if loc.fs.isfile(loc.root):
             raise StoreError(f"{loc.url}: is a file, not a store folder; choose another path")
+        foreign = _foreign_entries(loc)
+        if foreign:
+            shown = ", ".join(foreign[:5]) + (" …" if len(foreign) > 5 else "")
+            raise StoreError(
+                f"{loc.url}: this folder holds files that are not a store's ({len(foreign)}: "
+                f"{shown}), perhaps a dataset; a store goes in an empty folder or an existing "
+                f"store: choose another path (e.g. {loc.url.rstrip('/')}-store)"
+            )
         try:
             loc.fs.makedirs(loc.root, exist_ok=True)
         except OSError as exc:  # a file on the path, no permission
@@ -231,20 +253,44 @@ class Store:
 
         return DomainWriter.begin(self, name, spec, overwrite=overwrite)
 
-    def remove_domain(self, name: str) -> None:
-        """Uncommit (manifest first), then delete a domain's arrays, table and staging.
+    def remove_domain(self, name: str, *, force: bool = False) -> list[str]:
+        """Uncommit (manifest first), then delete a domain's arrays, table, staging, report
+        and layers; a domain that was never committed (an interrupted or failed write) loses
+        its staging.  Returns the committed domains derived from it (left as they are).
 
-        :class:`LeaseHeldError` when another live writer holds the domain's lease; a lease
-        of this process (a writer replacing the domain) is kept."""
+        The lease rules of ``dstdata lease break``: while another live process on this host
+        writes the domain or one of its layers, :class:`LeaseHeldError` (stop it first); a
+        lease from another host (which cannot be checked from here) is refused unless
+        ``force``; a stale lease (its process is gone) is no obstacle, and a lease of this
+        process (a writer replacing the domain) is kept.  :class:`DomainNotFoundError` when
+        the store has no such domain, committed or staged."""
         loc = self.location
-        check_staging_free(loc, "staging", name)
+        self.reload()
+        if name not in self.domains and name not in self.pending_domains():
+            raise DomainNotFoundError(
+                f"{self.url}: no domain {name!r}, committed or being written; the store has "
+                f"{list(self.domains)}"
+                + (f" and unfinished {list(self.pending_domains())}"
+                   if self.pending_domains() else "")
+            )
+        check_staging_free(loc, "staging", name, force=force)
+        for path, _ in list_leases(loc):
+            parts = tuple(path.split("/"))
+            if parts[:2] == ("layer-staging", name):
+                check_staging_free(loc, *parts[:-1], force=force)
+        derived = sorted(d for d, e in self._manifest["domains"].items()
+                         if e.get("attrs", {}).get("source_domain") == name and d != name)
         self.update_manifest(name, None)
         loc.remove("arrays.zarr", name)
         loc.remove("tables", f"{name}.parquet")
+        if force:  # a lease from another host the caller has declared gone
+            loc.remove("staging", name)
+            loc.remove("layer-staging", name)
         clear_staging(loc, "staging", name)
         loc.remove("reports", f"{name}.json")
         loc.remove("layers", name)
         loc.remove("layer-staging", name)
+        return derived
 
     def __repr__(self) -> str:
         return f"Store({self.url!r}, domains={list(self.domains)})"
@@ -362,9 +408,21 @@ class Domain:
                     f"domain {self.name!r} has no array or layer {name!r}; it has arrays "
                     f"{list(self.array_names)} and layers {list(self.layers)}"
                 )
-            with quiet_zarr():
-                group = zarr.open_group(self._zarr_root(), mode="r")
-                self._arrays[name] = group[f"{self.name}/{name}"]
+            where = f"arrays.zarr/{self.name}/{name}"
+            try:
+                with quiet_zarr():
+                    group = zarr.open_group(self._zarr_root(), mode="r")
+                    self._arrays[name] = group[f"{self.name}/{name}"]
+            except (KeyError, FileNotFoundError) as exc:
+                kind = "layer" if name in self.layers else "array"
+                raise CorruptStoreError(
+                    f"{self.store.url}: domain {self.name!r}: the manifest lists {kind} "
+                    f"{name!r} but {where} is missing or unreadable ({type(exc).__name__}); "
+                    f"the store was changed outside dstdata: run dstdata validate "
+                    f"{self.store.url} --domain {self.name}, then dstdata repair (a damaged "
+                    f"array) or remove and re-create the domain",
+                    store=self.store.url, domain=self.name, array=name, path=where,
+                ) from None
         return self._arrays[name]
 
     def codec(self, name: str) -> str:

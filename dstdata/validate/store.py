@@ -215,7 +215,12 @@ def _incomplete(store: Store, name: str, *, committed: bool = False) -> list[Fin
         "shards",
         f"{done} of {total} committed",
         "a committed domain",
-        fix="the write was interrupted; rerun the same command to resume it",
+        fix=(
+            "the write was interrupted or failed (the committed domains are not affected); "
+            "rerun the same command to resume it, or drop it with: dstdata domains remove "
+            f"{store.url} {name}"
+        ),
+        severity="warning",
     )
     return ctx.findings
 
