@@ -1,6 +1,6 @@
 """Local-motion masks end to end: networks trained by ``dsttrain train`` on the synthetic world.
 
-    python bench/experiment_masks_e2e.py [--frames 40] [--seed 5] [--size 96x320]
+    python bench/experiment_masks_e2e.py [--frames 40] [--seed 5] [--size 320x96]
         [--self-steps 180] [--sup-steps 120] [--batch 2] [--pose-encoder mobilenetv2]
         [--out DIR]
 
@@ -153,14 +153,14 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--frames", type=int, default=40, help="frames of the drive")
     p.add_argument("--seed", type=int, default=5, help="world seed (5: moving cars in view)")
-    p.add_argument("--size", default="96x320", help="canvas and training size HxW")
+    p.add_argument("--size", default="320x96", help="canvas and training size WxH")
     p.add_argument("--self-steps", type=int, default=180)
     p.add_argument("--sup-steps", type=int, default=120)
     p.add_argument("--batch", type=int, default=2)
     p.add_argument("--pose-encoder", default="mobilenetv2", choices=["mobilenetv2", "resnet18"])
     p.add_argument("--out", default=None, help="folder for everything (default: temp)")
     args = p.parse_args()
-    h, w = (int(v) for v in args.size.split("x"))
+    w, h = (int(v) for v in args.size.split("x"))
     root = Path(args.out or tempfile.mkdtemp(prefix="dst-masks-e2e-"))
     root.mkdir(parents=True, exist_ok=True)
     for sub in ("vk", "store", "run_self", "run_sup"):
@@ -183,11 +183,11 @@ def main() -> None:
 
     stage("synth", "dstdata", "synth", "--format", "vkitti2", "--out", str(root / "vk"),
           "--frames", str(args.frames), "--seed", str(args.seed), "--size", f"{w}x{h}")
-    stage("ingest", "dstdata", "ingest", "vkitti2", str(root / "vk"), "--store", store,
+    stage("ingest", "dstdata", "ingest", "vkitti2", str(root / "vk"), store,
           "--domain", DOMAIN)
     for mode, steps in (("self", args.self_steps), ("sup", args.sup_steps)):
         stage(f"train {mode}", "dsttrain", "train", store, "--domains", DOMAIN, "--mode", mode,
-              "--out", str(root / f"run_{mode}"), "--steps", str(steps), "--size", args.size,
+              "--out", str(root / f"run_{mode}"), "--steps", str(steps), "--size", f"{w}x{h}",
               "--batch", str(args.batch), "--pose-encoder", args.pose_encoder, "--seed", "0",
               "--no-progress")
         stage("predict", "dsttrain", "predict", str(root / f"run_{mode}"), store, "--domain",
@@ -195,7 +195,7 @@ def main() -> None:
     stage("segment", "dstdata", "segment", store, "--domain", DOMAIN, "--from-labels")
     domain = open_store(store).domain(DOMAIN)
     n_moving_tracks = ideal_unsup(root / "vk", domain, args.seed, root / "ideal.npz")
-    stage("import", "dstdata", "layers", "import", store, "--domain", DOMAIN, "--name",
+    stage("import", "dstdata", "layers", "import", store, "--domain", DOMAIN, "--into",
           "pred/ideal", "--from", str(root / "ideal.npz"))
     settings = {  # name: (unsup, sup, mask layer)
         "networks": ("pred/self", "pred/sup", "masks/motion"),
@@ -204,7 +204,7 @@ def main() -> None:
     }
     for unsup, sup, out in settings.values():
         stage("masks", "dstdata", "masks", store, "--domain", DOMAIN, "--unsup", unsup,
-              "--sup", sup, "--out", out)
+              "--sup", sup, "--into", out)
 
     domain = open_store(store).domain(DOMAIN)
     results = {name: score(domain, out, unsup, sup, mp.min_vehicle_px)

@@ -1,23 +1,29 @@
 """The ``dstdata`` command: a thin shell that parses, calls one library function, prints.
 
-Errors from the library (:class:`dstdata.errors.DstDataError`) are caught here, printed as
-``TypeName: message`` and turned into exit code 1; usage errors exit 2.
+The grammar both commands share is docs/cli.md: ``STORE`` is the first positional argument of
+every command that works on a store, ``--domain`` the domain it works on, ``--layer`` the
+layer it reads, ``--into`` the domain or layer it writes in the store, ``--out`` a file or
+folder it writes outside the store; image sizes are ``WxH``.  Errors from the library
+(:class:`dstdata.errors.DstDataError`) are printed as one ``TypeName: message`` line and exit
+1; usage errors exit 2; Ctrl-C exits 130 (:func:`dstdata.cli_args.run_command`).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import logging
 import sys
 from collections.abc import Callable, Sequence
 
 from dstdata._version import __version__
 from dstdata.cli_args import (
+    DEVICES,
     ArgParser,
+    Renamed,
     add_scheduler,
     existing_dir,
     existing_file,
+    finish_parser,
     finite_float,
     non_negative_int,
     open_interval,
@@ -27,23 +33,44 @@ from dstdata.cli_args import (
     percentage,
     positive_float,
     positive_int,
-    size_hxw,
+    run_command,
+    show_progress,
     size_wxh,
 )
-from dstdata.errors import DstDataError, UsageError
+from dstdata.errors import UsageError
 
-__all__ = ["main"]
+__all__ = ["build_parser", "main"]
 
 Handler = Callable[[argparse.Namespace], int]
 
+#: the Ctrl-C hint of the commands that write a store (dstdata.cli_args.run_command)
+RESUME = "the store keeps what was committed: rerun the same command to resume"
+STORE_HELP = "store path or fsspec URL"
 
-def _progress(total: int, desc: str, unit: str = "frame") -> Callable[[int], None]:
-    """A tqdm progress bar on stderr, as a callback taking the number of items done."""
+
+def _command(sub: argparse._SubParsersAction, name: str, text: str, *examples: str,
+             description: str | None = None, interrupted: str | None = None
+             ) -> argparse.ArgumentParser:
+    """A subcommand parser with its one-line ``text``, its ``examples`` as the epilog and
+    the hint printed after Ctrl-C."""
+    p: argparse.ArgumentParser = sub.add_parser(
+        name, help=text, description=description or text,
+        epilog="example" + ("s" if len(examples) > 1 else "") + ":\n"
+        + "\n".join(f"  {e}" for e in examples))
+    p.set_defaults(interrupted=interrupted)
+    return p
+
+
+def _progress(args: argparse.Namespace, total: int, desc: str,
+              unit: str = "frame") -> Callable[[int], None]:
+    """A tqdm progress bar on stderr, as a callback taking the number of items done (none
+    with ``--no-progress`` / ``-q``, or when stderr is not a terminal)."""
     from tqdm import tqdm
 
     bar = tqdm(
-        total=total, desc=desc, unit=unit, file=sys.stderr, leave=False, disable=None
-    )  # disabled when stderr is not a terminal
+        total=total, desc=desc, unit=unit, file=sys.stderr, leave=False,
+        disable=None if show_progress(args) else True,
+    )  # disable=None: disabled when stderr is not a terminal
 
     def step(n: int) -> None:
         bar.update(n)
@@ -55,8 +82,8 @@ def _progress(total: int, desc: str, unit: str = "frame") -> Callable[[int], Non
 
 # -- info ---------------------------------------------------------------------------------
 def _add_info(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("info", help="one table of the store's domains")
-    p.add_argument("store", help="store path or fsspec URL")
+    p = _command(sub, "info", "one table of the store's domains", "dstdata info store --json")
+    p.add_argument("store", help=STORE_HELP)
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.set_defaults(handler=_cmd_info)
 
@@ -81,13 +108,13 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 # -- validate -----------------------------------------------------------------------------
 def _add_validate(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "validate",
-        help="check a store: manifest, schema, intrinsics, depth, "
-        "neighbours; exit 0 clean, 1 problems, 2 usage",
-    )
-    p.add_argument("store", help="store path or fsspec URL")
-    p.add_argument("--domain", help="check only this domain")
+    p = _command(
+        sub, "validate",
+        "check a store: manifest, schema, intrinsics, depth, neighbours; exit 0 clean, "
+        "1 problems, 2 usage",
+        "dstdata validate store --deep", "dstdata validate store --domain kitti --geometry")
+    p.add_argument("store", help=STORE_HELP)
+    p.add_argument("--domain", help="check only this domain (default: every domain)")
     p.add_argument("--deep", action="store_true", help="also recompute content checksums")
     p.add_argument(
         "--geometry",
@@ -120,32 +147,33 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 def _add_synth(sub: argparse._SubParsersAction) -> None:
     from dstdata.synth.writers import WRITERS
 
-    p = sub.add_parser("synth", help="write a synthetic drive in a dataset's native layout")
-    p.add_argument("--format", required=True, choices=sorted(WRITERS))
+    p = _command(sub, "synth", "write a synthetic drive in a dataset's native layout",
+                 "dstdata synth --format kitti --out data/kitti --frames 20 --size 640x192",
+                 interrupted="the output folder is partial: rerun with --overwrite")
+    p.add_argument("--format", required=True, choices=sorted(WRITERS),
+                   help="the dataset whose on-disk layout is written")
     p.add_argument("--out", required=True, type=output_dir, help="output folder (must be empty)")
-    p.add_argument(
-        "--frames", type=positive_int, default=20,
-        help="frames per sequence (default %(default)s)",
-    )
-    p.add_argument(
-        "--sequences", type=positive_int, default=1,
-        help="number of drives (default %(default)s)",
-    )
-    p.add_argument("--seed", type=non_negative_int, default=0)
-    p.add_argument("--size", type=size_wxh, help="image size WxH (default: the dataset's own)")
+    p.add_argument("--frames", type=positive_int, default=20, help="frames per sequence")
+    p.add_argument("--sequences", type=positive_int, default=1, help="number of drives")
+    p.add_argument("--seed", type=non_negative_int, default=0,
+                   help="seed of the world and the drive")
+    p.add_argument("--size", type=size_wxh, metavar="WxH",
+                   help="image size WxH, e.g. 640x192 (default: the dataset's own)")
     focal = p.add_mutually_exclusive_group()
     focal.add_argument(
         "--fov-deg", type=open_interval(0, 180, "degrees"),
-        help="horizontal field of view in degrees",
+        help="horizontal field of view in degrees (default: the dataset's own)",
     )
-    focal.add_argument("--fx", type=positive_float, help="focal length in pixels")
+    focal.add_argument("--fx", type=positive_float,
+                       help="focal length in pixels (default: the dataset's own)")
     p.add_argument(
-        "--camera-height", type=positive_float, help="camera height above the road, metres"
+        "--camera-height", type=positive_float,
+        help="camera height above the road, metres (default: the dataset's own)",
     )
     p.add_argument(
         "--cameras",
-        help="comma-separated subset of the rig's cameras (formats "
-        "with a variable rig, e.g. ddad: CAMERA_01,CAMERA_05)",
+        help="comma-separated subset of the rig's cameras (formats with a variable rig, e.g. "
+        "ddad: CAMERA_01,CAMERA_05; default: the dataset's rig)",
     )
     p.add_argument("--overwrite", action="store_true", help="replace a non-empty --out")
     p.set_defaults(handler=_cmd_synth)
@@ -164,7 +192,7 @@ def _cmd_synth(args: argparse.Namespace) -> int:
         camera_height_m=args.camera_height,
         cameras=None if args.cameras is None else tuple(args.cameras.split(",")),
     )
-    progress = _progress(config.frames * config.sequences, f"synth {args.format}")
+    progress = _progress(args, config.frames * config.sequences, f"synth {args.format}")
     files = synthesize(args.format, args.out, config, overwrite=args.overwrite, progress=progress)
     print(f"wrote {len(files)} files ({args.format}) under {args.out}")
     return 0
@@ -175,22 +203,31 @@ def _add_ingest(sub: argparse._SubParsersAction) -> None:
     from dstdata.ingest import ON_ERROR
     from dstdata.sources import SOURCES
 
-    p = sub.add_parser("ingest", help="read a dataset as it ships and write a native domain")
-    p.add_argument("dataset", choices=sorted(SOURCES))
+    p = _command(sub, "ingest", "read a dataset as it ships and write a native domain",
+                 "dstdata ingest kitti data/kitti store --domain kitti",
+                 "dstdata ingest ddad data/ddad store --workers 4 --on-error skip",
+                 interrupted=RESUME)
+    p.add_argument("dataset", choices=sorted(SOURCES), help="the dataset's reader")
     p.add_argument("root", help="the dataset's root folder")
-    p.add_argument("--store", required=True, help="store path or fsspec URL (created if absent)")
+    p.add_argument("store", nargs="?", default=None,
+                   help="store path or fsspec URL: an existing store, or an empty or absent "
+                   "folder (created)")
+    p.add_argument("--store", dest="store_option", action=Renamed, old=("--store",),
+                   instead="is now the third positional argument (dstdata ingest DATASET ROOT "
+                   "STORE)", help=argparse.SUPPRESS)
     p.add_argument("--domain", help="domain name (default: the dataset name)")
     p.add_argument("--camera", help="the dataset's own camera name (default: its front camera)")
     split = p.add_mutually_exclusive_group()
-    split.add_argument("--split", help="a named split of the dataset")
+    split.add_argument("--split", help="a named split of the dataset, or several: A,B "
+                       "(default: every frame)")
     split.add_argument(
         "--split-file", type=existing_file,
-        help="a split file in the dataset's own syntax",
+        help="a split file in the dataset's own syntax (default: none; every frame)",
     )
     p.add_argument(
         "--depth",
         help="which ground truth when the dataset has several (kitti: velodyne | annotated; "
-        "waymo: lidar | projection)",
+        "waymo: lidar | projection; default: the reader's, docs/sources/)",
     )
     p.add_argument(
         "--lidar-compensation", choices=("none", "ego"),
@@ -201,7 +238,7 @@ def _add_ingest(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--test-fraction", type=open_interval(0, 1), metavar="F",
         help="vkitti2: the last F of each sequence's frames are split test, the rest train "
-        "(the paper: 0.1), whatever --split selects",
+        "(the paper: 0.1), whatever --split selects (default: the splits as shipped)",
     )
     p.add_argument(
         "--sweeps", action="store_true",
@@ -213,22 +250,17 @@ def _add_ingest(sub: argparse._SubParsersAction) -> None:
         help="cityscapes: crop (default) the bottom quarter showing the ego car's hood, or keep "
         "it (docs/sources/cityscapes.md)",
     )
-    p.add_argument(
-        "--workers", type=positive_int, default=1,
-        help="decoding processes (default %(default)s)",
-    )
+    p.add_argument("--workers", type=positive_int, default=1, help="decoding processes")
     add_scheduler(p)
-    p.add_argument("--limit", type=positive_int, help="ingest only the first N planned frames")
+    p.add_argument("--limit", type=positive_int,
+                   help="ingest only the first N planned frames (default: all of them)")
     p.add_argument(
         "--on-error",
         choices=ON_ERROR,
         default="raise",
         help="raise: stop at the first bad frame; skip: leave it out and report it",
     )
-    p.add_argument(
-        "--shard-frames", type=positive_int, default=16,
-        help="frames per shard (default %(default)s)",
-    )
+    p.add_argument("--shard-frames", type=positive_int, default=16, help="frames per shard")
     p.add_argument(
         "--image-codec", choices=("lossless", "source"),
         help="source: keep each image file as the dataset ships it (JPEG/PNG bytes, decoded "
@@ -256,8 +288,11 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
         sweeps=args.sweeps,
         hood=args.hood,
     )
+    if (args.store is None) == (args.store_option is None):
+        raise UsageError("dstdata ingest: give the store once, as the third argument: "
+                         "dstdata ingest DATASET ROOT STORE")
     source = open_source(args.dataset, args.root, options)
-    store = create_store(args.store)
+    store = create_store(args.store if args.store is not None else args.store_option)
     refs = source.plan()
     planned = len(refs) if args.limit is None else min(args.limit, len(refs))
     res = ingest(
@@ -269,7 +304,7 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
         on_error=args.on_error,
         overwrite=args.overwrite,
         shard_frames=args.shard_frames,
-        progress=_progress(planned, f"ingest {args.dataset}"),
+        progress=_progress(args, planned, f"ingest {args.dataset}"),
         refs=refs,
         scheduler=args.scheduler,
         image_codec=args.image_codec,
@@ -292,27 +327,39 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
 def _add_adjust(sub: argparse._SubParsersAction) -> None:
     from dstdata.fov import METHODS
 
-    p = sub.add_parser(
-        "adjust",
-        help="write a derived domain: source frames on a target camera's field of view and canvas",
-    )
-    p.add_argument("store", help="store path or fsspec URL")
+    p = _command(
+        sub, "adjust",
+        "write a derived domain: source frames on a target camera's field of view and canvas",
+        "dstdata adjust store --source kitti --target ddad --size 960x608 --into kitti_on_ddad",
+        "dstdata adjust store --source kitti --size 640x192 --fx 720 --fy 720 --cx 319.5 "
+        "--cy 95.5 --into kitti_640",
+        interrupted=RESUME)
+    p.add_argument("store", help=STORE_HELP)
     p.add_argument("--source", required=True, help="domain to adjust")
-    p.add_argument("--target", help="domain whose camera (median K) defines the canvas")
-    p.add_argument("--size", required=True, type=size_hxw, help="canvas size HxW, e.g. 320x1024")
-    p.add_argument("--out", required=True, help="name of the derived domain")
-    p.add_argument("--method", choices=METHODS, default="fov")
-    p.add_argument("--split", help="adjust only frames of this split")
+    p.add_argument("--target", help="domain whose camera (median K) defines the canvas "
+                   "(default: none; give --fx --fy --cx --cy)")
+    p.add_argument("--size", required=True, type=size_wxh, metavar="WxH",
+                   help="canvas size WxH, e.g. 960x608 (its aspect must fit the target's)")
+    p.add_argument("--into", "--out", dest="into", required=True, action=Renamed,
+                   old=("--out",), metavar="NAME", help="name of the derived domain to write")
+    p.add_argument("--method", choices=METHODS, default="fov",
+                   help="fov: the paper's field-of-view adjustment; naive-crop / naive-resize: "
+                   "its ablations")
+    p.add_argument("--split", help="adjust only frames of this split (default: every frame)")
     p.add_argument("--workers", type=positive_int, default=1, help="processes, one shard each")
     add_scheduler(p)
     for name in ("fx", "fy", "cx", "cy"):
         kind = positive_float if name.startswith("f") else finite_float
-        p.add_argument(f"--{name}", type=kind, help=f"explicit canvas {name} (px, at --size)")
+        p.add_argument(f"--{name}", type=kind,
+                       help=f"explicit canvas {name} (px, at --size; default: from --target)")
     p.add_argument(
         "--image-codec", type=_adjust_image_codec, default="lossless", metavar="lossless|jpeg:Q",
         help="lossless: store the adjusted pixels (zstd-1); jpeg:Q: a JPEG of quality Q "
-        "(1-100, 4:4:4) per frame (default %(default)s)",
+        "(1-100, 4:4:4) per frame",
     )
+    p.add_argument("--force-aspect", action="store_true",
+                   help="accept a --size whose aspect contradicts the target's (stretched "
+                   "pixels); without it such a size is refused")
     p.add_argument("--overwrite", action="store_true", help="replace an existing domain")
     p.set_defaults(handler=_cmd_adjust)
 
@@ -332,13 +379,14 @@ def _cmd_adjust(args: argparse.Namespace) -> int:
     from dstdata.store import open_store
     from dstdata.types import Intrinsics
 
-    height, width = args.size
+    width, height = args.size
     store = open_store(args.store)
     explicit = [args.fx, args.fy, args.cx, args.cy]
     if args.target and any(v is not None for v in explicit):
         raise UsageError("give --target or an explicit canvas (--fx --fy --cx --cy), not both")
     if args.target:
-        canvas = canvas_from_domain(store.domain(args.target), width, height)
+        canvas = canvas_from_domain(store.domain(args.target), width, height,
+                                    strict_aspect=not args.force_aspect)
     elif all(v is not None for v in explicit):
         canvas = Intrinsics(args.fx, args.fy, args.cx, args.cy, width, height)
     else:
@@ -347,14 +395,14 @@ def _cmd_adjust(args: argparse.Namespace) -> int:
     res = adjust_domain(
         store,
         args.source,
-        args.out,
+        args.into,
         canvas,
         method=args.method,
         target=args.target,
         split=args.split,
         workers=args.workers,
         overwrite=args.overwrite,
-        progress=_progress(n, f"adjust {args.source}"),
+        progress=_progress(args, n, f"adjust {args.source}"),
         scheduler=args.scheduler,
         image_codec=args.image_codec,
     )
@@ -370,12 +418,15 @@ def _cmd_adjust(args: argparse.Namespace) -> int:
 
 # -- show ---------------------------------------------------------------------------------
 def _add_show(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("show", help="save a preview PNG of one frame: RGB, depth, masks")
-    p.add_argument("store", help="store path or fsspec URL")
-    p.add_argument("--domain", required=True)
-    p.add_argument("--index", type=non_negative_int, default=0, help="frame index (default 0)")
+    p = _command(sub, "show", "save a preview PNG of one frame: RGB, depth, masks",
+                 "dstdata show store --domain kitti_on_ddad --index 5 --out preview.png",
+                 "dstdata show store --domain kitti --index 5 --layer pred/self --out pred.png")
+    p.add_argument("store", help=STORE_HELP)
+    p.add_argument("--domain", required=True, help="the domain of the frame")
+    p.add_argument("--index", type=non_negative_int, default=0, help="frame index")
     p.add_argument("--out", type=output_file, default="preview.png", help="PNG file to write")
-    p.add_argument("--layer", help="draw the RGB and this layer only (pred/…, seg/…, masks/…)")
+    p.add_argument("--layer", help="draw the RGB and this layer only (pred/…, seg/…, masks/…; "
+                   "default: RGB, depth, valid and the masks side by side)")
     p.set_defaults(handler=_cmd_show)
 
 
@@ -395,25 +446,40 @@ def _cmd_show(args: argparse.Namespace) -> int:
 
 
 # -- layers -------------------------------------------------------------------------------
+def _layer_option(p: argparse.ArgumentParser, text: str, *, required: bool = True) -> None:
+    """``--layer NAME`` (the layer a command reads or acts on; old spelling ``--name``)."""
+    p.add_argument("--layer", "--name", dest="layer", required=required, action=Renamed,
+                   old=("--name",), metavar="NAME", help=text)
+
+
 def _add_layers(sub: argparse._SubParsersAction) -> None:
     from dstdata.layers_io import RESIZE
 
-    p = sub.add_parser("layers", help="list, import, export or remove a domain's layers")
+    p = sub.add_parser("layers", help="list, import, export or remove a domain's layers",
+                       description="list, import, export or remove a domain's layers")
     lsub = p.add_subparsers(dest="layers_command", required=True, metavar="ACTION")
-    ls = lsub.add_parser("list", help="the committed layers with dtype, producer, report")
-    ls.add_argument("store", help="store path or fsspec URL")
-    ls.add_argument("--domain", help="only this domain")
+    ls = _command(lsub, "list", "the committed layers with dtype, producer, report",
+                  "dstdata layers list store --domain kitti",
+                  "dstdata layers list store --layer masks/motion --json")
+    ls.add_argument("store", help=STORE_HELP)
+    ls.add_argument("--domain", help="only this domain (default: every domain)")
+    _layer_option(ls, "only this layer (default: every layer)", required=False)
     ls.add_argument("--json", action="store_true", help="print JSON (attrs and reports in full)")
     ls.set_defaults(handler=_cmd_layers_list)
-    rm = lsub.add_parser("remove", help="uncommit a layer and delete its files")
-    rm.add_argument("store", help="store path or fsspec URL")
-    rm.add_argument("--domain", required=True)
-    rm.add_argument("--name", required=True, help="layer name, e.g. pred/mono")
+    rm = _command(lsub, "remove", "uncommit a layer and delete its files",
+                  "dstdata layers remove store --domain kitti --layer pred/mono")
+    rm.add_argument("store", help=STORE_HELP)
+    rm.add_argument("--domain", required=True, help="the domain of the layer")
+    _layer_option(rm, "the layer to remove, e.g. pred/mono")
     rm.set_defaults(handler=_cmd_layers_remove)
-    im = lsub.add_parser("import", help="predictions made elsewhere (.npz or .npy/.png folder)")
-    im.add_argument("store", help="store path or fsspec URL")
-    im.add_argument("--domain", required=True)
-    im.add_argument("--name", required=True, help="layer name: pred/NAME, masks/NAME, seg/…")
+    im = _command(lsub, "import", "predictions made elsewhere (.npz or .npy/.png folder)",
+                  "dstdata layers import store --domain kitti --into pred/mono --from "
+                  "pred.npz", interrupted=RESUME)
+    im.add_argument("store", help=STORE_HELP)
+    im.add_argument("--domain", required=True, help="the domain the layer belongs to")
+    im.add_argument("--into", "--name", dest="into", required=True, action=Renamed,
+                    old=("--name",), metavar="NAME",
+                    help="the layer to write: pred/NAME, masks/NAME, seg/…")
     im.add_argument(
         "--from",
         dest="source",
@@ -435,11 +501,13 @@ def _add_layers(sub: argparse._SubParsersAction) -> None:
     im.add_argument("--dtype", help="stored dtype (default float16 pred/, uint8 masks/ …)")
     im.add_argument("--overwrite", action="store_true", help="replace a layer with other content")
     im.set_defaults(handler=_cmd_layers_import)
-    ex = lsub.add_parser("export", help="a layer to .npz, keyed by frame_key, real frame sizes")
-    ex.add_argument("store", help="store path or fsspec URL")
-    ex.add_argument("--domain", required=True)
-    ex.add_argument("--name", required=True)
-    ex.add_argument("--out", required=True, type=output_path, help="FILE.npz")
+    ex = _command(lsub, "export", "a layer to .npz, keyed by frame_key, real frame sizes",
+                  "dstdata layers export store --domain kitti --layer pred/mono --out "
+                  "pred.npz")
+    ex.add_argument("store", help=STORE_HELP)
+    ex.add_argument("--domain", required=True, help="the domain of the layer")
+    _layer_option(ex, "the layer to export, e.g. pred/mono")
+    ex.add_argument("--out", required=True, type=output_path, help="FILE.npz to write")
     ex.set_defaults(handler=_cmd_layers_export)
 
 
@@ -447,7 +515,7 @@ def _cmd_layers_list(args: argparse.Namespace) -> int:
     from dstdata.layers_io import format_layer_rows, layer_rows
     from dstdata.store import open_store
 
-    rows = layer_rows(open_store(args.store), args.domain)
+    rows = layer_rows(open_store(args.store), args.domain, args.layer)
     print(json.dumps(rows, indent=2) if args.json else format_layer_rows(rows))
     return 0
 
@@ -455,8 +523,8 @@ def _cmd_layers_list(args: argparse.Namespace) -> int:
 def _cmd_layers_remove(args: argparse.Namespace) -> int:
     from dstdata.store import open_store
 
-    open_store(args.store).domain(args.domain).remove_layer(args.name)
-    print(f"removed layer {args.name} of domain {args.domain}")
+    open_store(args.store).domain(args.domain).remove_layer(args.layer)
+    print(f"removed layer {args.layer} of domain {args.domain}")
     return 0
 
 
@@ -473,16 +541,16 @@ def _cmd_layers_import(args: argparse.Namespace) -> int:
         raise UsageError(f"--dtype {args.dtype!r}: not a numpy dtype name") from None
     res = import_layer(
         domain,
-        args.name,
+        args.into,
         args.source,
         scale=args.scale,
         resize=args.resize,
         dtype=dtype,
         overwrite=args.overwrite,
-        progress=_progress(len(domain), f"import {args.name}"),
+        progress=_progress(args, len(domain), f"import {args.into}"),
     )
     state = "already holds this import; nothing to do" if res.unchanged else "written"
-    print(f"layer {args.name} of domain {args.domain}: {res.frames} frames, {state}")
+    print(f"layer {args.into} of domain {args.domain}: {res.frames} frames, {state}")
     if res.missing:
         shown = ", ".join(res.missing[:10]) + (" …" if len(res.missing) > 10 else "")
         print(f"{len(res.missing)} frame(s) missing from the input (left 0): {shown}")
@@ -495,20 +563,21 @@ def _cmd_layers_export(args: argparse.Namespace) -> int:
     from dstdata.layers_io import export_layer
     from dstdata.store import open_store
 
-    n = export_layer(open_store(args.store).domain(args.domain), args.name, args.out)
-    print(f"wrote {args.out} ({n} frames of {args.name})")
+    n = export_layer(open_store(args.store).domain(args.domain), args.layer, args.out)
+    print(f"wrote {args.out} ({n} frames of {args.layer})")
     return 0
 
 
 # -- segment ------------------------------------------------------------------------------
 def _add_segment(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "segment",
-        help="layers seg/semantic (trainIds) and seg/instance from an ONNX segmenter card "
+    p = _command(
+        sub, "segment",
+        "layers seg/semantic (trainIds) and seg/instance from an ONNX segmenter card "
         "or the domain's own labels",
-    )
-    p.add_argument("store", help="store path or fsspec URL")
-    p.add_argument("--domain", required=True)
+        "dstdata segment store --domain ddad --model seg/card.json --instances components",
+        "dstdata segment store --domain vkitti2 --from-labels", interrupted=RESUME)
+    p.add_argument("store", help=STORE_HELP)
+    p.add_argument("--domain", required=True, help="the domain to segment")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--model", metavar="CARD.json", help="semantic segmenter card")
     src.add_argument(
@@ -517,20 +586,19 @@ def _add_segment(sub: argparse._SubParsersAction) -> None:
         help="copy the domain's exact semantic (and instance) arrays instead of a model",
     )
     inst = p.add_mutually_exclusive_group()
-    inst.add_argument("--instance-model", metavar="CARD.json", help="instance segmenter card")
+    inst.add_argument("--instance-model", metavar="CARD.json",
+                      help="instance segmenter card (default: no seg/instance, unless "
+                      "--instances or --from-labels)")
     inst.add_argument(
         "--instances",
         choices=["components"],
-        help="components: 8-connected components of each vehicle class",
+        help="components: 8-connected components of each vehicle class (default: none)",
     )
-    p.add_argument(
-        "--batch", type=positive_int, default=4,
-        help="frames per model run (default %(default)s)",
-    )
-    p.add_argument("--device", choices=["cpu", "cuda"], default="cpu")
+    p.add_argument("--batch", type=positive_int, default=4, help="frames per model run")
+    p.add_argument("--device", choices=DEVICES, default="cpu", help="where the model runs")
     p.add_argument(
         "--workers", type=non_negative_int, default=0,
-        help="processes, one session each",
+        help="processes, one session each (0: this process)",
     )
     p.add_argument("--overwrite", action="store_true", help="replace layers with other content")
     add_scheduler(p)
@@ -552,7 +620,7 @@ def _cmd_segment(args: argparse.Namespace) -> int:
         device=args.device,
         workers=args.workers,
         overwrite=args.overwrite,
-        progress=_progress(len(domain), "segment"),
+        progress=_progress(args, len(domain), "segment"),
         scheduler=args.scheduler,
     )
     if res.written:
@@ -569,31 +637,34 @@ def _add_masks(sub: argparse._SubParsersAction) -> None:
     from dstdata.motion import CRITERIA, MaskParams
 
     d = MaskParams()
-    p = sub.add_parser(
-        "masks",
-        help="local-motion masks (layer masks/motion): vehicles whose self-supervised and "
+    p = _command(
+        sub, "masks",
+        "local-motion masks (layer masks/motion): vehicles whose self-supervised and "
         "supervised depths disagree after road-median normalisation",
-    )
-    p.add_argument("store", help="store path or fsspec URL")
-    p.add_argument("--domain", required=True)
+        "dstdata masks store --domain kitti_on_ddad --unsup pred/self --sup pred/sup",
+        "dstdata masks store --domain d --unsup pred/self --sup depth --into masks/oracle",
+        interrupted=RESUME)
+    p.add_argument("store", help=STORE_HELP)
+    p.add_argument("--domain", required=True, help="the domain to mask")
     p.add_argument("--unsup", required=True, help="self-supervised depth layer, e.g. pred/self")
     p.add_argument("--sup", required=True, help="supervised depth layer (or array), e.g. pred/sup")
     p.add_argument("--semantic", help="trainId layer (default seg/semantic, else semantic)")
     p.add_argument("--instance", help="instance layer (default seg/instance, else instance)")
-    p.add_argument("--C", type=finite_float, default=d.C, help=f"cutoff (default {d.C:g})")
-    p.add_argument(
-        "--R", type=percentage, default=d.R, help=f"percent of a vehicle's pixels (default {d.R:g})"
-    )
-    p.add_argument("--criterion", choices=CRITERIA, default=d.criterion)
+    p.add_argument("--C", type=finite_float, default=d.C, help="the cutoff")
+    p.add_argument("--R", type=percentage, default=d.R,
+                   help="percent of a vehicle's pixels beyond the cutoff that mask it")
+    p.add_argument("--criterion", choices=CRITERIA, default=d.criterion,
+                   help="how the two depths are compared (docs/motion-masks.md)")
     p.add_argument("--min-road-px", type=non_negative_int, default=d.min_road_px,
-                   help=f"fewer road pixels: no mask, reported (default {d.min_road_px})")
+                   help="fewer road pixels: no mask, reported")
     p.add_argument("--min-vehicle-px", type=non_negative_int, default=d.min_vehicle_px,
-                   help=f"smaller vehicles are not judged (default {d.min_vehicle_px})")
+                   help="smaller vehicles are not judged")
     p.add_argument(
         "--dilate", type=non_negative_int, default=d.dilate,
         help="grow the mask by PX pixels",
     )
-    p.add_argument("--out", default="masks/motion", help="layer to write (default masks/motion)")
+    p.add_argument("--into", "--out", dest="into", default="masks/motion", action=Renamed,
+                   old=("--out",), metavar="LAYER", help="the layer to write")
     p.add_argument("--overwrite", action="store_true", help="replace a layer with other content")
     add_scheduler(p)
     p.set_defaults(handler=_cmd_masks)
@@ -619,9 +690,9 @@ def _cmd_masks(args: argparse.Namespace) -> int:
         semantic=args.semantic,
         instance=args.instance,
         params=params,
-        out=args.out,
+        out=args.into,
         overwrite=args.overwrite,
-        progress=_progress(len(domain), f"masks {args.domain}"),
+        progress=_progress(args, len(domain), f"masks {args.domain}"),
         scheduler=args.scheduler,
     )
     rep = res.report
@@ -640,17 +711,16 @@ def _cmd_masks(args: argparse.Namespace) -> int:
 
 # -- demo ---------------------------------------------------------------------------------
 def _add_demo(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "demo",
-        help="the main job on the synthetic world: KITTI and DDAD layouts, ingest, "
+    p = _command(
+        sub, "demo",
+        "the main job on the synthetic world: KITTI and DDAD layouts, ingest, "
         "adjust KITTI onto the DDAD camera, validate, summarize",
-    )
-    p.add_argument("--out", default="demo-store", help="store to write (default demo-store)")
-    p.add_argument(
-        "--frames", type=positive_int, default=12,
-        help="frames per sequence (default %(default)s)",
-    )
-    p.add_argument("--seed", type=non_negative_int, default=0)
+        "dstdata demo --out demo-store --frames 12 --overwrite",
+        interrupted="rerun the same command (with --overwrite to start afresh)")
+    p.add_argument("--out", type=output_dir, default="demo-store", help="store to write")
+    p.add_argument("--frames", type=positive_int, default=12, help="frames per sequence")
+    p.add_argument("--seed", type=non_negative_int, default=0,
+                   help="seed of the world and the drives")
     p.add_argument("--overwrite", action="store_true", help="replace an existing demo store")
     p.set_defaults(handler=_cmd_demo)
 
@@ -664,7 +734,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         frames=args.frames,
         seed=args.seed,
         overwrite=args.overwrite,
-        progress=_progress(3 * args.frames, "demo: rendering"),
+        progress=_progress(args, 3 * args.frames, "demo: rendering"),
     )
     print(format_table(rows))
     for f in findings:
@@ -679,16 +749,16 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 # -- repair -------------------------------------------------------------------------------
 def _add_repair(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "repair",
-        help="re-derive the frames validate --deep finds damaged, shard by shard, from the "
+    p = _command(
+        sub, "repair",
+        "re-derive the frames validate --deep finds damaged, shard by shard, from the "
         "dataset (native) or the source domain (derived)",
-    )
-    p.add_argument("store", help="store path or fsspec URL")
+        "dstdata repair store --domain kitti --root /data/kitti_raw", interrupted=RESUME)
+    p.add_argument("store", help=STORE_HELP)
     p.add_argument("--domain", required=True, help="the domain to repair")
     p.add_argument(
         "--root", type=existing_dir,
-        help="the dataset's root, when it moved since the ingest",
+        help="the dataset's root, when it moved since the ingest (default: the recorded one)",
     )
     p.set_defaults(handler=_cmd_repair)
 
@@ -700,7 +770,7 @@ def _cmd_repair(args: argparse.Namespace) -> int:
     store = open_store(args.store)
     n = len(store.domain(args.domain))
     res = repair_domain(
-        store, args.domain, root=args.root, progress=_progress(n, f"repair {args.domain}")
+        store, args.domain, root=args.root, progress=_progress(args, n, f"repair {args.domain}")
     )
     if res.shards:
         print(
@@ -712,7 +782,7 @@ def _cmd_repair(args: argparse.Namespace) -> int:
     for layer, producer in res.layers.items():
         print(
             f"layer {layer}: damaged; layers are not re-derived: remove it (dstdata layers "
-            f"remove {args.store} --domain {res.domain} --name {layer}) and recompute it with "
+            f"remove {args.store} --domain {res.domain} --layer {layer}) and recompute it with "
             f"its producer ({producer})"
         )
     for f in res.remaining:
@@ -724,21 +794,83 @@ def _cmd_repair(args: argparse.Namespace) -> int:
 
 # -- lease --------------------------------------------------------------------------------
 def _add_lease(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("lease", help="show or break the leases of domain writes in progress")
+    p = sub.add_parser("lease", help="show or break the leases of domain writes in progress",
+                       description="show or break the leases of domain writes in progress")
     lsub = p.add_subparsers(dest="lease_command", required=True, metavar="ACTION")
-    show = lsub.add_parser("show", help="every lease: holder host, pid, start, state")
-    show.add_argument("store", help="store path or fsspec URL")
+    show = _command(lsub, "show", "every lease: holder host, pid, start, state",
+                    "dstdata lease show store")
+    show.add_argument("store", help=STORE_HELP)
     show.set_defaults(handler=_cmd_lease_show)
-    brk = lsub.add_parser(
-        "break", help="remove a stale lease (its writer is gone), so a new writer may start"
-    )
-    brk.add_argument("store", help="store path or fsspec URL")
-    brk.add_argument("--domain", required=True)
-    brk.add_argument("--layer", help="the lease of this layer's write (pred/…, seg/…, masks/…)")
+    brk = _command(
+        lsub, "break", "remove a stale lease (its writer is gone), so a new writer may start",
+        "dstdata lease break store --domain kitti",
+        "dstdata lease break store --domain kitti --layer pred/self --force")
+    brk.add_argument("store", help=STORE_HELP)
+    brk.add_argument("--domain", required=True, help="the domain whose write holds the lease")
+    brk.add_argument("--layer", help="the lease of this layer's write (pred/…, seg/…, masks/…; "
+                     "default: the domain's own)")
     brk.add_argument(
         "--force", action="store_true", help="also break a lease held from another host"
     )
     brk.set_defaults(handler=_cmd_lease_break)
+
+
+# -- domains ------------------------------------------------------------------------------
+def _add_domains(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("domains", help="list a store's domains, or remove one",
+                       description="list a store's domains (committed and unfinished), or "
+                       "remove one")
+    dsub = p.add_subparsers(dest="domains_command", required=True, metavar="ACTION")
+    ls = _command(dsub, "list", "the committed domains and the unfinished writes",
+                  "dstdata domains list store")
+    ls.add_argument("store", help=STORE_HELP)
+    ls.set_defaults(handler=_cmd_domains_list)
+    rm = _command(
+        dsub, "remove",
+        "remove a domain (arrays, table, layers, report) or an unfinished write's staging",
+        "dstdata domains remove store kitti_on_ddad",
+        "dstdata domains remove store ddad --force",
+        description="Remove domain NAME from STORE: uncommit it, then delete its arrays, "
+        "table, layers, report and staging; for a write that never committed (interrupted, "
+        "or failed on a bad frame), its staging. The lease rules of dstdata lease break: "
+        "refused while a live process on this host writes the domain or one of its layers; "
+        "a lease from another host needs --force.")
+    rm.add_argument("store", help=STORE_HELP)
+    rm.add_argument("name", help="the domain to remove")
+    rm.add_argument("--force", action="store_true",
+                    help="also when a lease from another host holds it (that writer must be "
+                    "gone)")
+    rm.set_defaults(handler=_cmd_domains_remove)
+
+
+def _cmd_domains_list(args: argparse.Namespace) -> int:
+    from dstdata.store import open_store
+
+    store = open_store(args.store)
+    for name in store.domains:
+        d = store.domain(name)
+        w, h = d.canvas_size
+        print(f"{name}: {d.attrs.get('kind', 'native')}, {len(d)} frames, canvas {w}x{h}")
+    for name in store.pending_domains():
+        if name not in store.domains:
+            print(f"{name}: unfinished write (rerun its command to resume, or dstdata domains "
+                  f"remove {args.store} {name})")
+    if not store.domains and not store.pending_domains():
+        print("no domains")
+    return 0
+
+
+def _cmd_domains_remove(args: argparse.Namespace) -> int:
+    from dstdata.store import open_store
+
+    store = open_store(args.store)
+    committed = args.name in store.domains
+    derived = store.remove_domain(args.name, force=args.force)
+    what = "domain" if committed else "unfinished write of domain"
+    print(f"removed {what} {args.name} from {store.url}")
+    if derived:
+        print(f"derived from it (kept; repair cannot re-derive them now): {', '.join(derived)}")
+    return 0
 
 
 def _cmd_lease_show(args: argparse.Namespace) -> int:
@@ -773,15 +905,15 @@ def _cmd_lease_break(args: argparse.Namespace) -> int:
 
 # -- serve --------------------------------------------------------------------------------
 def _add_serve(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "serve",
-        help="browse a store in a web browser: domains, frame grid, overlays (read-only)",
+    p = _command(
+        sub, "serve",
+        "browse a store in a web browser: domains, frame grid, overlays (read-only)",
+        "dstdata serve store --port 8000   (then open http://127.0.0.1:8000/)",
         description="Serve a local web page to browse STORE: its domains and intrinsics, a "
         "frame grid, and per frame the RGB with depth, valid, masks, segmentation and "
         "prediction layers as overlays and LiDAR depth as points. Read-only.",
-        epilog="example: dstdata serve store --port 8000  (then open http://127.0.0.1:8000/)",
     )
-    p.add_argument("store", help="store path or fsspec URL")
+    p.add_argument("store", help=STORE_HELP)
     p.add_argument("--port", type=non_negative_int, default=8000,
                    help="TCP port to listen on; 0 picks a free one (default: %(default)s)")
     p.add_argument("--host", default="127.0.0.1",
@@ -808,6 +940,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_adjust,
     _add_demo,
+    _add_domains,
     _add_info,
     _add_ingest,
     _add_layers,
@@ -823,29 +956,21 @@ COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = ArgParser(prog="dstdata", description=__doc__.splitlines()[0])
+    """The ``dstdata`` parser: one subcommand per :data:`COMMANDS` entry, the shared
+    options (``-v``/``-q``/``--no-progress``) on each (:func:`dstdata.cli_args.finish_parser`)."""
+    parser = ArgParser(prog="dstdata", description=__doc__.splitlines()[0],
+                       epilog="the grammar of both commands: docs/cli.md")
     parser.add_argument("--version", action="version", version=f"dstdata {__version__}")
-    parser.add_argument("-v", "--verbose", action="count", default=0, help="log more (-vv: debug)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add in COMMANDS:
         add(sub)
-    return parser
+    return finish_parser(parser)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    level = [logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)]
-    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
-    handler: Handler = args.handler
-    try:
-        return handler(args)
-    except UsageError as e:
-        print(f"{type(e).__name__}: {e}", file=sys.stderr)
-        return 2
-    except DstDataError as e:
-        print(f"{type(e).__name__}: {e}", file=sys.stderr)
-        return 1
+    """Run one subcommand; returns the exit status (0 ok, 1 a project error, 2 a usage
+    error, 130 Ctrl-C), each failure one line on stderr."""
+    return run_command(build_parser(), argv)
 
 
 if __name__ == "__main__":

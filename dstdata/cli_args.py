@@ -7,8 +7,15 @@ and what was expected.  :class:`ArgParser` prints argparse's own usage errors as
 
     >>> positive_int("3")
     3
-    >>> size_hxw("320x1024")
-    (320, 1024)
+    >>> size_wxh("1024x320")
+    (1024, 320)
+
+The grammar both commands share (docs/cli.md) lives here too: image sizes are ``WxH``
+(:func:`size_wxh`, :func:`size_wxh32`), the options every subcommand has (:func:`add_common`:
+``-v``/``-q``/``--no-progress``), old spellings that keep working with a one-line deprecation
+note (:class:`Renamed`, :func:`deprecated`), the help formatter that shows every default
+(:class:`HelpFormatter`), and :func:`run_command`, the one ``main`` of both commands (usage
+errors exit 2, project errors 1, Ctrl-C 130, each as one line on stderr).
 
 Each validator carries ``bad_examples``: values it must refuse (the CLI argument test feeds
 them to every option that uses it).
@@ -17,21 +24,30 @@ them to every option that uses it).
 from __future__ import annotations
 
 import argparse
+import copy
+import logging
 import math
 import os
 import re
 import sys
-from collections.abc import Callable
-from typing import NoReturn, TypeVar
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any, NoReturn, TypeVar
 
 __all__ = [
     "DEVICES",
+    "EXIT_INTERRUPTED",
+    "EXIT_USAGE",
     "ArgParser",
+    "HelpFormatter",
+    "Renamed",
+    "add_common",
     "add_scheduler",
     "byte_size",
+    "deprecated",
     "existing_dir",
     "existing_file",
     "factor",
+    "finish_parser",
     "finite_float",
     "non_negative_float",
     "non_negative_int",
@@ -41,16 +57,24 @@ __all__ = [
     "output_path",
     "percentage",
     "positive_float",
+    "positive_float_or_none",
     "positive_int",
     "probability",
+    "run_command",
     "scheduler_spec",
-    "size_hxw",
-    "size_hxw32",
+    "show_progress",
     "size_wxh",
+    "size_wxh32",
+    "subcommands",
 ]
 
 #: The values of every ``--device`` option.
 DEVICES = ("cpu", "cuda")
+
+#: Exit status of a usage error (argparse's, and :class:`dstdata.errors.UsageError`).
+EXIT_USAGE = 2
+#: Exit status after Ctrl-C (SIGINT): 128 + 2, as a shell reports it.
+EXIT_INTERRUPTED = 130
 
 T = TypeVar("T")
 N = TypeVar("N", int, float)
@@ -59,12 +83,28 @@ N = TypeVar("N", int, float)
 class ArgParser(argparse.ArgumentParser):
     """An :class:`argparse.ArgumentParser` whose usage errors are one line on stderr,
     ``UsageError: PROG: MESSAGE (see PROG --help)``, with exit status 2.  Subcommand parsers
-    made with ``add_subparsers().add_parser`` are of this class too."""
+    made with ``add_subparsers().add_parser`` are of this class too, and every parser of this
+    class formats its help with :class:`HelpFormatter` (defaults shown, epilog kept)."""
 
-    def error(self, message: str) -> NoReturn:
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message: str, prog: str | None = None) -> NoReturn:
+        prog = prog or self.prog
         message = re.sub(r"^argument ([^:]+): ", r"\1: ", message).replace("\n", " ")
-        sys.stderr.write(f"UsageError: {self.prog}: {message} (see {self.prog} --help)\n")
-        sys.exit(2)
+        sys.stderr.write(f"UsageError: {prog}: {message} (see {prog} --help)\n")
+        sys.exit(EXIT_USAGE)
+
+    def parse_args(self, args: Sequence[str] | None = None,  # type: ignore[override]
+                   namespace: argparse.Namespace | None = None) -> argparse.Namespace:
+        """As argparse's, but an unrecognized argument is reported by the subcommand it was
+        given to (``UsageError: dstdata ingest: unrecognized arguments: …``)."""
+        ns, extras = self.parse_known_args(args, namespace)
+        if extras:
+            self.error(f"unrecognized arguments: {' '.join(extras)}",
+                       prog=getattr(ns, "prog", None))
+        return ns
 
 
 def _validator(
@@ -150,6 +190,14 @@ def positive_float(text: str) -> float:
     return _bounded(_float, text, "a finite number > 0", lambda v: v > 0)
 
 
+@_validator("positive_float_or_none", ("0", "-1", "nan", "x"))
+def positive_float_or_none(text: str) -> float | None:
+    """A finite number > 0, or ``none`` (the option switched off)."""
+    if text.strip().lower() == "none":
+        return None
+    return _bounded(_float, text, "a finite number > 0, or none", lambda v: v > 0)
+
+
 @_validator("non_negative_float", ("-1", "nan", "inf", "x"))
 def non_negative_float(text: str) -> float:
     """A finite number >= 0."""
@@ -185,12 +233,12 @@ def open_interval(lo: float, hi: float, unit: str = "") -> Callable[[str], float
     return _validator(f"number in ({lo:g}, {hi:g})", bad)(check)
 
 
-def _two_ints(text: str, order: str, multiple: int = 1) -> tuple[int, int]:
-    example = {"HxW": "320x1024", "WxH": "1024x320"}[order]
+def _two_ints(text: str, multiple: int = 1) -> tuple[int, int]:
     if multiple > 1:
-        expected = f"{order} in pixels, both positive multiples of {multiple}, e.g. {example}"
+        expected = f"WxH (width x height) in pixels, both positive multiples of {multiple}, " \
+                   "e.g. 1024x320"
     else:
-        expected = f"{order} in pixels, both positive, e.g. {example}"
+        expected = "WxH (width x height) in pixels, both positive, e.g. 1024x320"
     parts = text.lower().replace("×", "x").split("x")
     if len(parts) != 2:
         _fail(text, expected)
@@ -203,23 +251,18 @@ def _two_ints(text: str, order: str, multiple: int = 1) -> tuple[int, int]:
     return a, b
 
 
-@_validator("size HxW", ("0x10", "10", "10x-5", "axb", "10x10x3"))
-def size_hxw(text: str) -> tuple[int, int]:
-    """``"HxW"`` → ``(height, width)`` in pixels, both positive."""
-    return _two_ints(text, "HxW")
-
-
-@_validator("size HxW", ("0x32", "100x100", "32", "axb"))
-def size_hxw32(text: str) -> tuple[int, int]:
-    """``"HxW"`` → ``(height, width)``, both positive multiples of 32 (the networks'
-    encoders downsample 32×)."""
-    return _two_ints(text, "HxW", multiple=32)
-
-
 @_validator("size WxH", ("0x10", "10", "10x-5", "axb", "10x10x3"))
 def size_wxh(text: str) -> tuple[int, int]:
-    """``"WxH"`` → ``(width, height)`` in pixels, both positive."""
-    return _two_ints(text, "WxH")
+    """``"WxH"`` → ``(width, height)`` in pixels, both positive: the one image-size
+    spelling of both commands (docs/cli.md)."""
+    return _two_ints(text)
+
+
+@_validator("size WxH", ("0x32", "100x100", "32", "axb"))
+def size_wxh32(text: str) -> tuple[int, int]:
+    """``"WxH"`` → ``(width, height)``, both positive multiples of 32 (the networks'
+    encoders downsample 32×)."""
+    return _two_ints(text, multiple=32)
 
 
 @_validator("existing file", ("/nonexistent/dst-missing-file", "/"))
@@ -309,5 +352,152 @@ def add_scheduler(p: argparse.ArgumentParser) -> None:
         "--scheduler",
         type=scheduler_spec,
         help="run one Dask task per shard: local[:N] (N worker processes here) or "
-        "tcp://HOST:PORT (a running scheduler; needs the 'dask' extra)",
+        "tcp://HOST:PORT (a running scheduler; needs the 'dask' extra; default: none, the "
+        "work runs in this process or its --workers)",
     )
+
+
+# -- the grammar both commands share (docs/cli.md) -------------------------------------------
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Help with every default shown: an option whose help does not already say its default
+    gets `` (default: VALUE)`` (not for switches, nor for a ``None`` default, whose help says
+    what leaving it out means); an epilog (the subcommand's example) keeps its line breaks;
+    the old spellings of a :class:`Renamed` option are named after its help, not listed."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if isinstance(action, Renamed) and action.old:
+            text += f" (old spelling {', '.join(action.old)}: still accepted)"
+        unset = action.default is None or action.default is False or \
+            action.default is argparse.SUPPRESS
+        shown = not unset and (action.option_strings or action.nargs in ("?", "*"))
+        if shown and "default" not in text:
+            text += " (default: %(default)s)"
+        return text
+
+    def _format_action_invocation(self, action: argparse.Action) -> str:
+        if isinstance(action, Renamed) and action.old:
+            action = copy.copy(action)
+            action.option_strings = [o for o in action.option_strings if o not in action.old]
+        return super()._format_action_invocation(action)
+
+
+def deprecated(message: str) -> None:
+    """One line on stderr, ``DeprecationWarning: MESSAGE``: an old spelling was used; it
+    still works."""
+    sys.stderr.write(f"DeprecationWarning: {message}\n")
+
+
+class Renamed(argparse.Action):
+    """An option stored like argparse's default action, whose first option string is its
+    name and whose ``old`` option strings are spellings that keep working: each use of one
+    prints one :func:`deprecated` line naming the new spelling (``add_argument("--into",
+    "--out", action=Renamed, old=("--out",), …)``).  An option whose every spelling is old
+    (an option that became a positional argument) says ``instead`` what to write now."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, *,
+                 old: Sequence[str] = (), instead: str | None = None, **kwargs: Any) -> None:
+        super().__init__(option_strings, dest, **kwargs)
+        self.old = tuple(old)
+        self.instead = instead
+        unknown = set(self.old) - set(option_strings)
+        if unknown or (option_strings[0] in self.old and instead is None):
+            raise ValueError(f"old spellings {self.old} must follow the name in "
+                             f"{list(option_strings)} (or say what to write instead)")
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: Any, option_string: str | None = None) -> None:
+        if option_string in self.old:
+            now = self.instead or f"is now spelled {self.option_strings[0]}"
+            deprecated(f"{parser.prog}: {option_string} {now} (docs/cli.md); the old spelling "
+                       "still works")
+        setattr(namespace, self.dest, values)
+
+
+def add_common(p: argparse.ArgumentParser, *, top: bool = False) -> None:
+    """``-v/--verbose``, ``-q/--quiet`` and ``--no-progress``: on the command itself
+    (``top``, with the defaults) and on every subcommand (given there, they win; left out,
+    the command's stand)."""
+    unset: dict[str, Any] = {} if top else {"default": argparse.SUPPRESS}
+    p.add_argument("-v", "--verbose", action="count", **({"default": 0} if top else unset),
+                   help="log more: -v progress notes, -vv debugging detail")
+    p.add_argument("-q", "--quiet", action="store_true", **unset,
+                   help="log errors only and draw no progress bars (results still print)")
+    p.add_argument("--no-progress", action="store_true", **unset,
+                   help="draw no progress bars (they are drawn only when stderr is a terminal)")
+
+
+def subcommands(parser: argparse.ArgumentParser, prefix: str | None = None
+                ) -> Iterator[tuple[str, argparse.ArgumentParser]]:
+    """``(command path, parser)`` of every subcommand that has no subcommands of its own
+    (``"dstdata layers list"``, …)."""
+    prefix = parser.prog if prefix is None else prefix
+    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    if not subs:
+        yield prefix, parser
+    for action in subs:
+        for name, child in action.choices.items():
+            yield from subcommands(child, f"{prefix} {name}")
+
+
+def finish_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The last step of building a command's parser: :func:`add_common` on the command and
+    on every subcommand, each of which also records its ``prog`` (for the one-line
+    messages of :func:`run_command`)."""
+    add_common(parser, top=True)
+    for _, leaf in subcommands(parser):
+        add_common(leaf)
+        leaf.set_defaults(prog=leaf.prog)
+    return parser
+
+
+def show_progress(args: argparse.Namespace) -> bool:
+    """False when ``--no-progress`` or ``-q`` was given."""
+    return not (getattr(args, "no_progress", False) or getattr(args, "quiet", False))
+
+
+def _log_level(args: argparse.Namespace) -> int:
+    if getattr(args, "quiet", False):
+        return logging.ERROR
+    return [logging.WARNING, logging.INFO, logging.DEBUG][min(getattr(args, "verbose", 0), 2)]
+
+
+def run_command(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> int:
+    """The ``main`` of both commands: parse ``argv``, set the log level, run the subcommand's
+    ``handler`` and return its exit status.  Everything that goes wrong is one line on
+    stderr: a usage error (argparse's or :class:`~dstdata.errors.UsageError`) exits 2, any
+    other project error (:class:`~dstdata.errors.DstDataError`) 1, a missing optional
+    extra 1 (naming what to install), Ctrl-C 130 (``interrupted: …``, with the subcommand's
+    ``interrupted`` hint: how to resume)."""
+    from dstdata.errors import DstDataError, MissingExtraError, UsageError
+
+    command = parser.prog
+    try:
+        args = parser.parse_args(argv)
+        command = " ".join(str(getattr(args, "prog", None) or parser.prog).split())
+        logging.basicConfig(level=_log_level(args),
+                            format="%(levelname)s %(name)s: %(message)s")
+        status: int = args.handler(args)
+        return status
+    except UsageError as e:
+        sys.stderr.write(f"{type(e).__name__}: {_one_line(e)}\n")
+        return EXIT_USAGE
+    except DstDataError as e:
+        sys.stderr.write(f"{type(e).__name__}: {_one_line(e)}\n")
+        return 1
+    except ModuleNotFoundError as e:
+        extra = MissingExtraError.EXTRAS.get((e.name or "").split(".")[0])
+        if extra is None:
+            raise
+        err = MissingExtraError(f"{command}", module=e.name or "", extra=extra)
+        sys.stderr.write(f"{type(err).__name__}: {err}\n")
+        return 1
+    except KeyboardInterrupt:
+        hint = getattr(locals().get("args"), "interrupted", None)
+        sys.stderr.write(f"interrupted: {command} stopped by Ctrl-C"
+                         + (f"; {hint}" if hint else "") + "\n")
+        return EXIT_INTERRUPTED
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).splitlines())

@@ -24,7 +24,13 @@ import cv2
 import numpy as np
 from numpy.typing import DTypeLike, NDArray
 
-from dstdata.errors import CorruptFileError, MissingFileError, ShapeError, UsageError
+from dstdata.errors import (
+    ArrayNotFoundError,
+    CorruptFileError,
+    MissingFileError,
+    ShapeError,
+    UsageError,
+)
 from dstdata.store import Domain, Store
 from dstdata.store.layers import check_layer_name, default_layer_dtype, write_layer
 
@@ -354,13 +360,18 @@ def _write_npz_atomic(target: Path, planes: Iterator[tuple[str, NDArray[Any]]]) 
             tmp.unlink()
 
 
-def layer_rows(store: Store, domain: str | None = None) -> list[dict[str, Any]]:
-    """One record per committed layer: domain, layer, dtype, shape, codec, attrs, report."""
+def layer_rows(store: Store, domain: str | None = None,
+               layer: str | None = None) -> list[dict[str, Any]]:
+    """One record per committed layer (of ``domain``, named ``layer``; None: all): domain,
+    layer, dtype, shape, codec, attrs, report.  :class:`ArrayNotFoundError` when ``layer``
+    is given and no selected domain has it."""
     names = store.domains if domain is None else (store.domain(domain).name,)
     out: list[dict[str, Any]] = []
     for dn in names:
         d = store.domain(dn)
         for n in d.layers:
+            if layer is not None and n != layer:
+                continue
             info = d.layer_info(n)
             side = d.layer_sidecar(n)
             out.append(
@@ -374,6 +385,9 @@ def layer_rows(store: Store, domain: str | None = None) -> list[dict[str, Any]]:
                     "report": side.get("report"),
                 }
             )
+    if layer is not None and not out:
+        where = f"domain {domain!r}" if domain is not None else f"any domain of {store.url}"
+        raise ArrayNotFoundError(f"no layer {layer!r} in {where}")
     return out
 
 

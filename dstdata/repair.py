@@ -106,7 +106,7 @@ def repair_domain(
     for layer, producer in layers.items():
         log.warning(
             "%s: layer %s of domain %s is damaged; layers are not re-derived by repair: "
-            "remove it (dstdata layers remove %s --domain %s --name %s) and recompute it "
+            "remove it (dstdata layers remove %s --domain %s --layer %s) and recompute it "
             "with its producer (%s)", store.url, layer, name, store.url, name, layer, producer
         )
     bad = sorted({int(f.index) for f in frame_errors if f.index is not None})

@@ -65,10 +65,10 @@ target_test = "test"
 
 [adjust]
 method = "fov"
-canvas = [{cw}, {ch}]
+canvas = "{cw}x{ch}"
 
 [train]
-size = [{ch}, {cw}]
+size = "{cw}x{ch}"
 batch = 4
 pose_encoder = "{pose}"
 lr = 2e-4
@@ -150,7 +150,8 @@ def demo_config(store: str | Path, *, steps: int = DEFAULT_STEPS, sup_steps: int
 
 
 def run_demo(out: str | Path, *, steps: int | None = None, overwrite: bool = False,
-             device: str = "cpu", frames: int = FRAMES, seed: int = 0) -> DemoResult:
+             device: str = "cpu", frames: int = FRAMES, seed: int = 0,
+             progress: bool = True) -> DemoResult:
     """Build ``out`` (see the module docstring) and run the recipe; returns the table."""
     from dsttrain.pipeline import load_config, run_pipeline
 
@@ -170,7 +171,10 @@ def run_demo(out: str | Path, *, steps: int | None = None, overwrite: bool = Fal
     config_path.write_text(demo_config(store, steps=DEFAULT_STEPS if steps is None else steps,
                                        device=device))
     run = root / "run"
-    run_pipeline(load_config(config_path), str(run))
+    config = load_config(config_path)
+    if not progress:  # an execution key: the stages' input hashes stay the same
+        config = replace(config, run=replace(config.run, progress=False))
+    run_pipeline(config, str(run))
     from dsttrain.pipeline.report import table1_rows
     from dsttrain.report import metrics_table
 

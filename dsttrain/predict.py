@@ -33,6 +33,7 @@ import torch
 import torch.nn.functional as F
 from numpy.typing import NDArray
 
+from dstdata.camera import check_aspect
 from dstdata.errors import UsageError
 from dstdata.store import Domain, open_store
 from dstdata.store.layers import check_layer_name, write_layer
@@ -116,9 +117,12 @@ def predict(
     progress: bool = True,
     on_frames: Callable[[int], None] | None = None,
     scheduler: Any = None,
+    strict_aspect: bool = False,
 ) -> PredictResult:
     """Write layer ``pred/<into>`` of ``domain`` from the run's checkpoint (see the module
-    docstring); ``size`` overrides the network input size (default: the run's).
+    docstring); ``size`` ``(H, W)`` overrides the network input size (default: the run's);
+    with ``strict_aspect`` (``dsttrain predict`` unless ``--force-aspect``) one whose aspect
+    contradicts the domain's canvas is refused.
 
     ``scheduler`` (``local:N``, ``tcp://HOST:PORT`` or a ``distributed.Client``): one Dask
     task per shard; each worker process loads the checkpoint once and runs on ``device``
@@ -135,10 +139,13 @@ def predict(
     net.to(dev)
     dom = open_store(store).domain(domain)
     wc, hc = dom.canvas_size
+    if strict_aspect and size is not None:
+        check_aspect((size[1], size[0]), (wc, hc), what="--size",
+                     reference_what=f"the canvas of domain {domain!r}")
     net_size = size or config.size or (hc, wc)
     if net_size[0] % 32 or net_size[1] % 32:
-        raise UsageError(f"network input {net_size[0]}x{net_size[1]} (HxW): both must be "
-                         "multiples of 32; pass --size HxW")
+        raise UsageError(f"network input {net_size[1]}x{net_size[0]} (WxH): both must be "
+                         "multiples of 32; pass --size WxH")
     max_depth = config.max_depth if config.mode == "sup" else None
     attrs = {
         "producer": PRODUCER,

@@ -36,6 +36,7 @@ import torch.nn.functional as F
 from numpy.typing import NDArray
 from torch import Tensor, nn
 
+from dstdata.camera import check_aspect
 from dstdata.errors import MissingFileError, UsageError
 from dstdata.segment.card import IGNORE, TRAIN_IDS
 from dstdata.store import Domain, open_store
@@ -115,14 +116,18 @@ def _domains(config: SegTrainConfig) -> list[Domain]:
     return out
 
 
-def _training_size(config: SegTrainConfig, domains: Sequence[Domain]) -> tuple[int, int]:
+def _training_size(config: SegTrainConfig, domains: Sequence[Domain],
+                   strict_aspect: bool = False) -> tuple[int, int]:
     if config.size is not None:
         h, w = config.size
+        if strict_aspect:
+            check_aspect((w, h), domains[0].canvas_size, what="--size",
+                         reference_what=f"the canvas of domain {domains[0].name!r}")
     else:
         w0, h0 = domains[0].canvas_size
         h, w = h0 // 32 * 32, w0 // 32 * 32
     if h < 32 or w < 32 or h % 32 or w % 32:
-        raise UsageError(f"--size {h}x{w}: expected multiples of 32 of at least 32")
+        raise UsageError(f"--size {w}x{h} (WxH): expected multiples of 32 of at least 32")
     return h, w
 
 
@@ -153,12 +158,15 @@ def _device(name: str) -> torch.device:
     return resolve_device(name)
 
 
-def train_seg(config: SegTrainConfig, *, progress: bool = True) -> SegTrainResult:
-    """Train :class:`SegNet` for ``config.steps`` steps; write ``RUN/segnet.pt``."""
+def train_seg(config: SegTrainConfig, *, progress: bool = True,
+              strict_aspect: bool = False) -> SegTrainResult:
+    """Train :class:`SegNet` for ``config.steps`` steps; write ``RUN/segnet.pt``.  With
+    ``strict_aspect`` (``dsttrain train-seg`` unless ``--force-aspect``) a ``config.size``
+    whose aspect contradicts the first domain's canvas is refused."""
     if config.steps < 1 or config.batch < 1:
         raise UsageError(f"--steps {config.steps} --batch {config.batch}: expected >= 1")
     domains = _domains(config)
-    size = _training_size(config, domains)
+    size = _training_size(config, domains, strict_aspect)
     device = _device(config.device)
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)

@@ -48,7 +48,7 @@ def _check_layer(ctx: FindingSink, d: Domain, name: str, *, deep: bool) -> None:
     entry = d.entry["layers"][name]
     fix = (
         f"rewrite it (the command that made it, with --overwrite) or remove it (dstdata "
-        f"layers remove --domain {d.name} --name {name})"
+        f"layers remove --domain {d.name} --layer {name})"
     )
     if not LAYER_NAME.match(name):
         ctx.add("layer", None, name, "bad name", "pred/<name>, seg/semantic|instance, masks/<name>")

@@ -25,6 +25,7 @@ from dstdata.errors import InvalidValueError, MissingFileError, UsageError
 
 __all__ = [
     "EXECUTION_KEYS",
+    "SIZE_KEYS",
     "TABLES",
     "AdjustSection",
     "EvaluateSection",
@@ -38,6 +39,7 @@ __all__ = [
     "SplitsSection",
     "TrainSection",
     "load_config",
+    "parse_size_value",
 ]
 
 #: ``[run] tables``: what each switches on (docs/pipeline.md, "Tables").
@@ -83,7 +85,9 @@ class SplitsSection:
 
 @dataclass(frozen=True)
 class AdjustSection:
-    """``[adjust]``: source → target canvas (the method or its naive ablations)."""
+    """``[adjust]``: source → target canvas (the method or its naive ablations); ``canvas``
+    is ``(W, H)``, written ``canvas = "960x608"``, ``{width = 960, height = 608}`` or, as it
+    always meant W, H here, ``[960, 608]``."""
 
     method: str = "fov"
     canvas: tuple[int, int] | None = None
@@ -103,7 +107,9 @@ class AdjustSection:
 @dataclass(frozen=True)
 class TrainSection:
     """``[train]``: what the three trainings share (see
-    :class:`dsttrain.train.config.TrainConfig`)."""
+    :class:`dsttrain.train.config.TrainConfig`); ``size`` is ``(H, W)`` as there, written
+    ``size = "960x608"`` (WxH, the one convention of docs/cli.md) or ``{width = 960,
+    height = 608}``; a bare pair is refused (this key was ``[H, W]`` before)."""
 
     size: tuple[int, int] | None = None
     batch: int = 4
@@ -321,6 +327,41 @@ _MOVED = {("train", "split"): "[splits] source_train / target_train",
           ("evaluate", "split"): "[splits] target_test"}
 
 
+#: the size keys ``(table, key)`` → whether a bare ``[a, b]`` pair is accepted (as ``[W, H]``:
+#: ``[adjust] canvas`` always meant that; ``[train] size`` meant ``[H, W]``, so a bare pair
+#: there would silently flip: refused, naming the two spellings that cannot)
+SIZE_KEYS = {("adjust", "canvas"): True, ("train", "size"): False}
+
+
+def parse_size_value(value: Any, where: str, *, bare_pair: bool) -> tuple[int, int]:
+    """A TOML size → ``(W, H)``: ``"WxH"``, ``{width = W, height = H}``, or (``bare_pair``)
+    ``[W, H]``; :class:`InvalidValueError` naming ``where`` and the convention otherwise."""
+    expected = ('"WxH" (width x height in pixels, e.g. "960x608") or {width = 960, height = '
+                '608} (docs/cli.md)')
+    w = h = None
+    if isinstance(value, str):
+        m = re.fullmatch(r"\s*(\d+)\s*[x×]\s*(\d+)\s*", value.lower())
+        if m:
+            w, h = int(m.group(1)), int(m.group(2))
+    elif isinstance(value, dict):
+        if set(value) == {"width", "height"} and all(
+                isinstance(v, int) and not isinstance(v, bool) for v in value.values()):
+            w, h = value["width"], value["height"]
+    elif isinstance(value, list) and len(value) == 2 and all(
+            isinstance(v, int) and not isinstance(v, bool) for v in value):
+        if not bare_pair:
+            a, b = value
+            raise InvalidValueError(
+                f"{where} = {value}: a bare pair is ambiguous here (this key was [H, W] before "
+                f"sizes became WxH everywhere); write \"{b}x{a}\" (WxH) or {{width = {b}, "
+                f"height = {a}}} if that is what [{a}, {b}] meant")
+        w, h = value
+    if w is None or h is None or w <= 0 or h <= 0:
+        raise InvalidValueError(f"{where} = {value!r}; expected {expected}"
+                                + (", or [W, H]" if bare_pair else ""))
+    return w, h
+
+
 def _section(cls: type, data: Any, where: str) -> Any:
     if not isinstance(data, dict):
         raise InvalidValueError(f"{where}: expected a table, got {data!r}")
@@ -337,7 +378,13 @@ def _section(cls: type, data: Any, where: str) -> Any:
     if unknown:
         raise InvalidValueError(f"{where}: unknown key(s) {unknown}; known keys: "
                                 f"{sorted(known)} (docs/pipeline.md)")
-    values = {k: _coerce(v, hints[k], f"{where}.{k}") for k, v in data.items()}
+    values = {}
+    for k, v in data.items():
+        if (table, k) in SIZE_KEYS:
+            w, h = parse_size_value(v, f"{where}.{k}", bare_pair=SIZE_KEYS[table, k])
+            values[k] = (w, h) if table == "adjust" else (h, w)  # TrainSection.size: (H, W)
+        else:
+            values[k] = _coerce(v, hints[k], f"{where}.{k}")
     try:
         return cls(**values)
     except TypeError as exc:  # a required key missing

@@ -25,6 +25,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from dstdata.errors import DomainNotFoundError, StoreError, UsageError
 from dstdata.sources.protocols import protocol
 from dstdata.store import Domain, Store, open_store
@@ -110,7 +112,7 @@ class Plan:
             length = (_n(t.steps, "step") if t.epochs is None else
                       f"{_n(t.epochs, 'epoch')} × {_n(t.steps_per_epoch, 'step')} = "
                       f"{_n(t.steps, 'step')}")
-            size = "" if t.size is None else f" at {t.size[0]}x{t.size[1]}"
+            size = "" if t.size is None else f" at {t.size[1]}x{t.size[0]}"  # WxH
             lines.append(f"  {t.stage} ({t.mode}){size}: {doms}; batch {t.batch}: "
                          f"{_n(t.steps_per_epoch, 'step')}/epoch, {length}")
         lines += ["", "stages:"]
@@ -233,6 +235,27 @@ def _check_files(c: PipelineConfig, natives: tuple[Domain, ...]) -> None:
                                  "docs/segmentation.md)")
 
 
+def _check_sizes(c: PipelineConfig, target: Domain, canvas: tuple[int, int]) -> None:
+    """``[adjust] canvas`` against the target's frames and ``[train] size`` against the
+    canvas: an aspect that contradicts (the other orientation, or pixels stretched by more
+    than 25 %: a size written H×W where W×H is meant) is a :class:`PlanError`."""
+    from dstdata.camera import check_aspect
+
+    frames = target.frames.select(["width", "height"]).to_pydict()
+    ref = (int(np.median(frames["width"])), int(np.median(frames["height"])))
+    checks = []
+    if c.adjust.canvas is not None:
+        checks.append(("[adjust] canvas", c.adjust.canvas, ref, f"target {target.name!r}"))
+    if c.train.size is not None:
+        checks.append(("[train] size", (c.train.size[1], c.train.size[0]), canvas,
+                       "the canvas"))
+    for key, size, reference, what in checks:
+        try:
+            check_aspect(size, reference, what=key, reference_what=what, force_flag=None)
+        except UsageError as exc:
+            raise PlanError(key, str(exc).removeprefix(f"{key} ")) from None
+
+
 def resolve_config(config: PipelineConfig, plan: Plan) -> PipelineConfig:
     """``config`` with the roles resolved to split labels and the crop to the protocol's
     (what the stages read and the runner hashes)."""
@@ -296,6 +319,7 @@ def build_plan(config: PipelineConfig, run: str | Path, *, start: str | None = N
     t = c.train
     size = t.size
     canvas = c.adjust.canvas or target.canvas_size
+    _check_sizes(c, target, canvas)
     # what each training reads: (domain the triplets are counted on, its adjusted name, role)
     both = ((source, n.source_adj, "source"), (target, n.target_adj, "target"))
     specs = {"train-self": ("self", both, c.train_self),

@@ -7,12 +7,14 @@ sha256 of its tables (without execution-only keys) and, for each dependency, tha
 hash and outputs — a chain, so a change anywhere upstream reaches every stage below it.
 
 ``RUN/stages.json`` (written atomically after every change) holds per stage: ``status``
-(``running`` while it runs or after it was interrupted, ``done``), ``input_hash``, ``inputs``
-(the hash of each table and dependency), ``outputs``, ``started``/``finished`` (UTC ISO),
-``seconds`` (summed over attempts) and ``attempts``.  Rules, stage by stage in order:
+(``running`` while it runs — and after its process was killed outright, when nothing could
+change it —, ``interrupted`` after Ctrl-C / SIGTERM, ``failed`` after an error, with the
+one-line ``error``, ``done``), ``input_hash``, ``inputs`` (the hash of each table and
+dependency), ``outputs``, ``started``/``finished`` (UTC ISO), ``seconds`` (summed over
+attempts) and ``attempts``.  Rules, stage by stage in order:
 
 * ``done`` with the same input hash → skipped;
-* ``running`` with the same input hash (killed, Ctrl-C, failed) → run again with
+* ``running``, ``interrupted`` or ``failed`` with the same input hash → run again with
   ``ctx.resume = True``: the stage continues its own work (training from its last checkpoint,
   layer writes from their committed shards);
 * no record, or another input hash → run with ``ctx.resume = False``: the stage replaces
@@ -51,6 +53,9 @@ __all__ = [
 ]
 
 STAGES_FILE = "stages.json"
+#: the statuses of a stage that started and did not finish: a rerun with the same inputs
+#: resumes it
+UNFINISHED = ("running", "interrupted", "failed")
 STATE_VERSION = 1
 
 
@@ -215,7 +220,8 @@ def run_stages(
     (hashed); ``config``: handed to each stage as ``ctx.config``.
 
     Raises :class:`StageInterrupted` (or ``KeyboardInterrupt``) when a stage stops early; its
-    record stays ``running`` so the next call resumes it."""
+    record becomes ``interrupted`` (an error: ``failed``, with the error), so the next call
+    resumes it; no error leaves a stage ``running``."""
     _check_graph(stages, sections)
     selected = {s.name for s in select_stages(stages, start, until)}
     out = Path(run)
@@ -246,7 +252,7 @@ def run_stages(
             summary.skipped.append(stage.name)
             log(f"[{stage.name}] unchanged, skipped")
             continue
-        resume = bool(same and status == "running" and not forced)
+        resume = bool(same and status in UNFINISHED and not forced)
         why = "resuming" if resume else "running" if rec is None else "redoing"
         previous = float(rec.get("seconds", 0.0)) if resume and rec else 0.0
         attempts = int(rec.get("attempts", 0)) + 1 if resume and rec else 1
@@ -263,6 +269,13 @@ def run_stages(
         t0 = time.perf_counter()
         try:
             outputs = stage.fn(ctx)
+        except (StageInterrupted, KeyboardInterrupt):
+            rec["status"] = "interrupted"
+            raise
+        except BaseException as exc:
+            rec.update(status="failed",
+                       error=" ".join(f"{type(exc).__name__}: {exc}".splitlines())[:2000])
+            raise
         finally:
             rec["seconds"] = previous + time.perf_counter() - t0
             _save(out, state)

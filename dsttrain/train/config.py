@@ -37,8 +37,25 @@ _RESUMABLE = ("steps", "epochs", "device", "workers", "checkpoint_every", "cache
               "cache_max_bytes")
 
 
+#: Fields naming files or folders: a resume compares them resolved (the same store spelled
+#: relative or absolute, through a symlink, or with a trailing slash, is the same store).
+_PATHS = ("store", "out", "encoder_weights", "pose_weights", "init", "cache")
+
+
+def _same_path(a: object, b: object) -> bool:
+    """True when ``a`` and ``b`` name the same local file or folder (URLs: the same text
+    without a trailing slash)."""
+    if not isinstance(a, str) or not isinstance(b, str):
+        return a == b
+    if "://" in a or "://" in b:
+        return a.rstrip("/") == b.rstrip("/")
+    return os.path.realpath(a) == os.path.realpath(b)
+
+
 def parse_size(text: str) -> tuple[int, int]:
-    """``"192x640"`` → ``(192, 640)`` (height, width); both positive multiples of 32."""
+    """``"192x640"`` → ``(192, 640)`` (height, width); both positive multiples of 32.  The
+    Python API's ``(H, W)`` order, for scripts; the commands take ``WxH``
+    (:func:`dstdata.cli_args.size_wxh32`, docs/cli.md)."""
     parts = text.lower().replace("×", "x").split("x")
     try:
         h, w = (int(p) for p in parts)
@@ -54,8 +71,8 @@ def _check_size(size: tuple[int, int]) -> None:
     h, w = size
     if h <= 0 or w <= 0 or h % 32 or w % 32:
         raise UsageError(
-            f"size {h}x{w} (HxW): both must be positive multiples of 32 (the encoders "
-            "downsample 32×), e.g. 192x640"
+            f"size {w}x{h} (WxH): both must be positive multiples of 32 (the encoders "
+            "downsample 32×), e.g. 640x192"
         )
 
 
@@ -223,7 +240,8 @@ class TrainConfig:
         length, device and workers.  Any other difference, or a shorter length, is a
         :class:`UsageError` naming the fields."""
         mine, theirs = self.to_dict(), request.to_dict()
-        differ = [k for k in mine if k not in _RESUMABLE and mine[k] != theirs[k]]
+        differ = [k for k in mine if k not in _RESUMABLE and mine[k] != theirs[k]
+                  and not (k in _PATHS and _same_path(mine[k], theirs[k]))]
         if differ:
             pairs = ", ".join(f"{k}: run has {mine[k]!r}, asked {theirs[k]!r}" for k in differ)
             raise UsageError(

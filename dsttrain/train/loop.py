@@ -55,6 +55,7 @@ import torch
 import torch.distributed as dist
 from torch import Tensor, nn
 
+from dstdata.camera import check_aspect
 from dstdata.errors import UsageError
 from dstdata.store import open_store
 from dsttrain.data import TripletDataset
@@ -254,7 +255,7 @@ class _StopFlag:
         if self.requested and signum == signal.SIGINT:
             raise KeyboardInterrupt
         self.requested = True
-        log.warning("signal %d: stopping after this step (checkpoint follows)", signum)
+        log.info("signal %d: stopping after this step (checkpoint follows)", signum)
 
 
 @contextmanager
@@ -300,15 +301,15 @@ def build_datasets(config: TrainConfig) -> list[TripletDataset]:
             gt=config.mode == "sup", motion_layer=config.motion_layer, seed=config.seed,
             exclude_splits=config.exclude_splits,
         ))
-    sizes = {d.name: d.size for d in datasets}
+    sizes = {d.name: f"{d.size[1]}x{d.size[0]}" for d in datasets}
     if len(set(sizes.values())) > 1:
-        raise UsageError(f"domains have different canvas sizes (H, W) {sizes}; pass --size HxW "
+        raise UsageError(f"domains have different canvas sizes (WxH) {sizes}; pass --size WxH "
                          "to train on one size")
     h, w = datasets[0].size
     if h % 32 or w % 32:
-        raise UsageError(f"training size {h}x{w} (HxW, the canvas): both must be multiples of "
-                         f"32 for the encoders; pass --size, e.g. {h // 32 * 32 or 32}x"
-                         f"{w // 32 * 32 or 32}")
+        raise UsageError(f"training size {w}x{h} (WxH, the canvas): both must be multiples of "
+                         f"32 for the encoders; pass --size, e.g. {w // 32 * 32 or 32}x"
+                         f"{h // 32 * 32 or 32}")
     return datasets
 
 
@@ -413,7 +414,8 @@ def plot_losses(run: str | os.PathLike[str]) -> Path:
 # ----------------------------------------------------------------------------- train
 
 
-def _prepare_run(config: TrainConfig, resume: bool, info: DistInfo) -> TrainConfig:
+def _prepare_run(config: TrainConfig, resume: bool, info: DistInfo,
+                 strict_aspect: bool = False) -> TrainConfig:
     run = Path(config.out)
     has_run = (run / CONFIG_NAME).is_file()
     if resume:
@@ -426,15 +428,22 @@ def _prepare_run(config: TrainConfig, resume: bool, info: DistInfo) -> TrainConf
                          "another --out")
     store = open_store(config.store)  # a wrong store or domain fails before RUN is written
     for name in config.domains:
-        store.domain(name)
+        domain = store.domain(name)
+        if strict_aspect and config.size is not None and not resume:  # (H, W)
+            check_aspect((config.size[1], config.size[0]), domain.canvas_size, what="--size",
+                         reference_what=f"the canvas of domain {name!r}")
     if info.main:
         config.save(run)
     return config
 
 
-def train(config: TrainConfig, *, resume: bool = False, progress: bool = True) -> TrainResult:
+def train(config: TrainConfig, *, resume: bool = False, progress: bool = True,
+          strict_aspect: bool = False) -> TrainResult:
     """Run (or continue, with ``resume``) the training ``config`` describes; see the module
-    docstring.  Call it in every process of a ``torchrun`` launch."""
+    docstring.  Call it in every process of a ``torchrun`` launch.  ``strict_aspect`` (what
+    ``dsttrain train`` does unless ``--force-aspect``): a ``config.size`` whose aspect
+    contradicts a domain's canvas (:func:`dstdata.camera.check_aspect`) is refused before the
+    run folder is written."""
     info = DistInfo.from_env()
     device = resolve_device(config.device, info.local_rank)
     if config.workers > 0 and config.deterministic:
@@ -447,7 +456,8 @@ def train(config: TrainConfig, *, resume: bool = False, progress: bool = True) -
         initialised_here = True
     deterministic = torch.are_deterministic_algorithms_enabled()
     try:
-        return _train(config, resume=resume, progress=progress, info=info, device=device)
+        return _train(config, resume=resume, progress=progress, info=info, device=device,
+                      strict_aspect=strict_aspect)
     finally:
         torch.use_deterministic_algorithms(deterministic)
         if initialised_here:
@@ -455,13 +465,13 @@ def train(config: TrainConfig, *, resume: bool = False, progress: bool = True) -
 
 
 def _train(config: TrainConfig, *, resume: bool, progress: bool, info: DistInfo,
-           device: torch.device) -> TrainResult:
+           device: torch.device, strict_aspect: bool = False) -> TrainResult:
     if info.distributed:
         # every rank must see the run folder rank 0 checked and wrote
         state: list[Any] = [config, None]
         if info.main:
             try:
-                state = [_prepare_run(config, resume, info), None]
+                state = [_prepare_run(config, resume, info, strict_aspect), None]
             except Exception as exc:
                 state = [None, exc]
         dist.broadcast_object_list(state, src=0)
@@ -469,7 +479,7 @@ def _train(config: TrainConfig, *, resume: bool, progress: bool, info: DistInfo,
             raise state[1]
         config = state[0]
     else:
-        config = _prepare_run(config, resume, info)
+        config = _prepare_run(config, resume, info, strict_aspect)
     run = Path(config.out)
     if config.deterministic:
         torch.use_deterministic_algorithms(True)
