@@ -9,7 +9,7 @@ from dstdata.adjust import adjust_domain, canvas_from_domain
 from dstdata.cli import main
 from dstdata.errors import StoreExistsError
 from dstdata.fov import adjust_frame
-from dstdata.store import Store, spec_for_frames, write_frames
+from dstdata.store import Store, open_store, spec_for_frames, write_frames
 from dstdata.testing import make_frame
 from dstdata.types import Intrinsics
 from dstdata.validate import validate_store
@@ -77,13 +77,21 @@ def test_naive_methods_record_their_own_k(two_domains: Store) -> None:
 def test_cli_adjust_and_show(two_domains: Store, tmp_path: Path,
                              capsys: pytest.CaptureFixture[str]) -> None:
     url = two_domains.url
-    assert main(["adjust", url, "--source", "src", "--target", "tgt", "--size", "48x80",
-                 "--out", "a"]) == 0
+    assert main(["adjust", url, "--source", "src", "--target", "tgt", "--size", "80x48",
+                 "--into", "a"]) == 0
     assert "8 frames on canvas 80x48" in capsys.readouterr().out
-    assert main(["adjust", url, "--source", "src", "--size", "48x80", "--out", "b",
+    assert main(["adjust", url, "--source", "src", "--size", "80x48", "--into", "b",
                  "--fx", "50", "--fy", "50", "--cx", "39.5", "--cy", "23.5"]) == 0
-    assert main(["adjust", url, "--source", "src", "--size", "48x80", "--out", "c"]) == 2
+    assert main(["adjust", url, "--source", "src", "--size", "80x48", "--into", "c"]) == 2
     assert "needs --target" in capsys.readouterr().err
+    # the old H×W spelling is the other orientation than the target's: refused, not flipped
+    assert main(["adjust", url, "--source", "src", "--target", "tgt", "--size", "48x80",
+                 "--into", "d"]) == 2
+    assert "did you mean 80x48?" in capsys.readouterr().err and "d" not in open_store(
+        url).domains
+    assert main(["adjust", url, "--source", "src", "--target", "tgt", "--size", "48x80",
+                 "--into", "d", "--force-aspect"]) == 0
+    assert open_store(url).domain("d").canvas_size == (48, 80)
     png = tmp_path / "p.png"
     assert main(["show", url, "--domain", "a", "--index", "2", "--out", str(png)]) == 0
     import cv2

@@ -45,5 +45,5 @@ def test_ingest_passes_the_depth_choice_to_the_reader(tmp_path: Path, depth: str
     root = tmp_path / "kitti"
     synthesize("kitti", root, SynthConfig(frames=3, size=(96, 32)))
     store = tmp_path / "s"
-    assert main(["ingest", "kitti", str(root), "--store", str(store), "--depth", depth]) == 0
+    assert main(["ingest", "kitti", str(root), str(store), "--depth", depth]) == 0
     assert open_store(store).domain("kitti").attrs["depth_source"] == depth

@@ -21,9 +21,10 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import shlex
 import subprocess
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -31,6 +32,16 @@ import numpy as np
 import pytest
 
 from dstdata import cli as dcli
+from dstdata.cli_args import (
+    HelpFormatter,
+    Renamed,
+    existing_dir,
+    existing_file,
+    run_command,
+    size_wxh,
+    size_wxh32,
+    subcommands,
+)
 from dstdata.store import create_store, spec_for_frames, write_frames
 from dstdata.testing import make_frames
 from dsttrain import cli as tcli
@@ -65,7 +76,7 @@ class Entry:
 
 
 NPZ_FORM = "--pred {pred} --gt {gt} --out {tmp}.json"
-TRAIN = "{store} --domains d --mode self --out {tmp} --size 32x32 --steps 1"
+TRAIN = "{store} --domains d --mode self --out {tmp} --size 64x32 --steps 1"
 
 MATRIX: dict[str, Entry] = {
     # -- dstdata ------------------------------------------------------------------------
@@ -85,38 +96,39 @@ MATRIX: dict[str, Entry] = {
         ],
     ),
     "dstdata ingest": Entry(
-        "kitti {kitti} --store {tmp}",
+        "kitti {kitti} {tmp}",
         [
-            ("kitti {kitti} --store {tmp} --limit -1", "--limit"),
-            ("kitti {missing} --store {tmp}", "{missing}"),
-            ("kitti {file} --store {tmp}", "{file}"),
-            ("kitti {kitti} --store {file}", "{file}"),
-            ("kitti {kitti} --store {tmp} --split-file {missing}", "--split-file"),
-            ("kitti {kitti} --store {tmp} --split nosuch", "nosuch"),
-            ("kitti {kitti} --store {tmp} --camera nosuch", "nosuch"),
-            ("kitti {kitti} --store {tmp} --depth nosuch", "nosuch"),
-            ("kitti {kitti} --store {tmp} --hood nosuch", "--hood"),
-            ("kitti {kitti} --store {tmp} --sweeps", "--sweeps"),
-            ("kitti {kitti} --store {tmp} --domain a/b", "a/b"),
-            ("kitti {kitti} --store {tmp} --domain=", "domain name ''"),
-            ("kitti {kitti} --store {tmp} --scheduler bogus", "--scheduler"),
-            ("kitti {kitti} --store {tmp} --scheduler local:0", "--scheduler"),
+            ("kitti {kitti} {tmp} --limit -1", "--limit"),
+            ("kitti {missing} {tmp}", "{missing}"),
+            ("kitti {file} {tmp}", "{file}"),
+            ("kitti {kitti} {file}", "{file}"),
+            ("kitti {kitti} {tmp} --split-file {missing}", "--split-file"),
+            ("kitti {kitti} {tmp} --split nosuch", "nosuch"),
+            ("kitti {kitti} {tmp} --camera nosuch", "nosuch"),
+            ("kitti {kitti} {tmp} --depth nosuch", "nosuch"),
+            ("kitti {kitti} {tmp} --hood nosuch", "--hood"),
+            ("kitti {kitti} {tmp} --sweeps", "--sweeps"),
+            ("kitti {kitti} {tmp} --domain a/b", "a/b"),
+            ("kitti {kitti} {tmp} --domain=", "domain name ''"),
+            ("kitti {kitti} {tmp} --scheduler bogus", "--scheduler"),
+            ("kitti {kitti} {tmp} --scheduler local:0", "--scheduler"),
         ],
     ),
     "dstdata adjust": Entry(
-        "{store} --source d --target d --size 32x32 --out {name}",
+        "{store} --source d --target d --size 48x24 --into {name}",
         [
-            ("{store} --source nope --target d --size 32x32 --out {name}", "nope"),
-            ("{store} --source d --target nope --size 32x32 --out {name}", "nope"),
-            ("{nostore} --source d --target d --size 32x32 --out {name}", "{nostore}"),
-            ("{store} --source d --target d --size 0x32 --out {name}", "--size"),
-            ("{store} --source d --target d --size 32x32 --out a/b", "a/b"),
-            ("{store} --source d --target d --size 32x32 --out {name} --scheduler local:x",
+            ("{store} --source nope --target d --size 48x24 --into {name}", "nope"),
+            ("{store} --source d --target nope --size 48x24 --into {name}", "nope"),
+            ("{nostore} --source d --target d --size 48x24 --into {name}", "{nostore}"),
+            ("{store} --source d --target d --size 0x32 --into {name}", "--size"),
+            ("{store} --source d --target d --size 24x48 --into {name}", "did you mean 48x24?"),
+            ("{store} --source d --target d --size 48x24 --into a/b", "a/b"),
+            ("{store} --source d --target d --size 48x24 --into {name} --scheduler local:x",
              "--scheduler"),
-            ("{store} --source d --target d --size 32x32 --out {name} --split nosuch", "nosuch"),
-            ("{store} --source d --size 32x32 --out {name} --fx 10 --fy 10 --cx 5", "--cy"),
-            ("{store} --source d --target d --size 32x32 --out {name} --fx 10", "--target"),
-            ("{store} --source d --size 32x32 --out {name} --fx 10 --fy 10 --cx 5 --cy 900",
+            ("{store} --source d --target d --size 48x24 --into {name} --split nosuch", "nosuch"),
+            ("{store} --source d --size 48x24 --into {name} --fx 10 --fy 10 --cx 5", "--cy"),
+            ("{store} --source d --target d --size 48x24 --into {name} --fx 10", "--target"),
+            ("{store} --source d --size 48x24 --into {name} --fx 10 --fy 10 --cx 5 --cy 900",
              "cy"),
         ],
     ),
@@ -137,34 +149,39 @@ MATRIX: dict[str, Entry] = {
         [("{nostore}", "{nostore}"), ("{file}", "{file}"), ("{store} --port 70000", "--port")],
     ),
     "dstdata layers list": Entry(
-        "{store}", [("{nostore}", "{nostore}"), ("{store} --domain nope", "nope")]
+        "{store}", [("{nostore}", "{nostore}"), ("{store} --domain nope", "nope"),
+                    ("{store} --layer pred/nope", "pred/nope")]
     ),
     "dstdata layers remove": Entry(
-        "{store} --domain d --name pred/x",
+        "{store} --domain d --layer pred/x",
         [
-            ("{store} --domain d --name pred/nope", "pred/nope"),
-            ("{store} --domain d --name rgb", "rgb"),
-            ("{store} --domain nope --name pred/x", "nope"),
+            ("{store} --domain d --layer pred/nope", "pred/nope"),
+            ("{store} --domain d --layer rgb", "rgb"),
+            ("{store} --domain nope --layer pred/x", "nope"),
         ],
     ),
     "dstdata layers import": Entry(
-        "{store} --domain d --name pred/x --from {pred}",
+        "{store} --domain d --into pred/x --from {pred}",
         [
-            ("{store} --domain d --name pred/x --from {missing}", "{missing}"),
-            ("{store} --domain d --name pred/x --from {file}", "{file}"),
-            ("{store} --domain d --name bad --from {pred}", "bad"),
-            ("{store} --domain d --name pred/x --from {pred} --dtype floaty", "--dtype"),
-            ("{store} --domain d --name pred/x --from {pred} --scale 0", "--scale"),
-            ("{store} --domain nope --name pred/x --from {pred}", "nope"),
+            ("{store} --domain d --into pred/x --from {missing}", "{missing}"),
+            ("{store} --domain d --into pred/x --from {file}", "{file}"),
+            ("{store} --domain d --into bad --from {pred}", "bad"),
+            ("{store} --domain d --into pred/x --from {pred} --dtype floaty", "--dtype"),
+            ("{store} --domain d --into pred/x --from {pred} --scale 0", "--scale"),
+            ("{store} --domain nope --into pred/x --from {pred}", "nope"),
         ],
     ),
     "dstdata layers export": Entry(
-        "{store} --domain d --name pred/x --out {tmp}.npz",
+        "{store} --domain d --layer pred/x --out {tmp}.npz",
         [
-            ("{store} --domain d --name pred/nope --out {tmp}.npz", "pred/nope"),
-            ("{store} --domain d --name pred/x --out {file}/x.npz", "--out"),
-            ("{store} --domain nope --name pred/x --out {tmp}.npz", "nope"),
+            ("{store} --domain d --layer pred/nope --out {tmp}.npz", "pred/nope"),
+            ("{store} --domain d --layer pred/x --out {file}/x.npz", "--out"),
+            ("{store} --domain nope --layer pred/x --out {tmp}.npz", "nope"),
         ],
+    ),
+    "dstdata domains list": Entry("{store}", [("{nostore}", "{nostore}"), ("{file}", "{file}")]),
+    "dstdata domains remove": Entry(
+        "{store} d", [("{store} nope", "nope"), ("{nostore} d", "{nostore}")]
     ),
     "dstdata lease show": Entry("{store}", [("{nostore}", "{nostore}"), ("{file}", "{file}")]),
     "dstdata lease break": Entry(
@@ -177,7 +194,7 @@ MATRIX: dict[str, Entry] = {
             ("{store} --domain d --unsup pred/a --sup pred/b --C -1", "--C"),
             ("{store} --domain d --unsup pred/a --sup pred/b --scheduler bogus", "--scheduler"),
             ("{store} --domain d --unsup pred/a --sup pred/b", "--instance"),
-            ("{store} --domain d --unsup pred/a --sup pred/b --out bad", "bad"),
+            ("{store} --domain d --unsup pred/a --sup pred/b --into bad", "bad"),
             ("{store} --domain nope --unsup pred/a --sup pred/b", "nope"),
             ("{nostore} --domain d --unsup pred/a --sup pred/b", "{nostore}"),
         ],
@@ -213,11 +230,13 @@ MATRIX: dict[str, Entry] = {
             ("--pred {pred} --gt {gt} --out {missing}/f.json", "--out"),
             ("--pred {pred} --gt {gt} --out {tmp}.json --max-points 1", "--max-points"),
             ("--pred {pred} --gt {gt} --out {tmp}.json --domain d", "--domain"),
-            ("{store} --domain d --pred pred/nope --out {tmp}.json", "pred/nope"),
-            ("{store} --domain nope --pred pred/x --out {tmp}.json", "nope"),
-            ("{store} --pred pred/x --out {tmp}.json", "--domain"),
-            ("{store} --domain d --pred pred/x --gt {gt} --out {tmp}.json", "--gt"),
-            ("{nostore} --domain d --pred pred/x --out {tmp}.json", "{nostore}"),
+            ("{store} --domain d --layer pred/nope --out {tmp}.json", "pred/nope"),
+            ("{store} --domain nope --layer pred/x --out {tmp}.json", "nope"),
+            ("{store} --layer pred/x --out {tmp}.json", "--domain"),
+            ("{store} --domain d --layer pred/x --gt {gt} --out {tmp}.json", "--gt"),
+            ("{store} --domain d --out {tmp}.json", "--layer"),
+            ("--layer pred/x --gt {gt} --out {tmp}.json", "--layer"),
+            ("{nostore} --domain d --layer pred/x --out {tmp}.json", "{nostore}"),
         ],
     ),
     "dsttrain evaluate": Entry(
@@ -228,9 +247,11 @@ MATRIX: dict[str, Entry] = {
             (NPZ_FORM + " --native", "--native"),
             (NPZ_FORM + " --scale {file} --median-scaling", "--median-scaling"),
             ("--pred {pred} --gt {gt} --out {missing}/m.json", "--out"),
-            ("{store} --domain d --pred pred/x --out {tmp}.json", "--scale"),
-            ("{store} --domain d --pred pred/nope --out {tmp}.json --median-scaling", "pred/nope"),
-            ("{nostore} --domain d --pred pred/x --out {tmp}.json --median-scaling", "{nostore}"),
+            ("{store} --domain d --layer pred/x --out {tmp}.json", "--scale"),
+            ("{store} --domain d --layer pred/nope --out {tmp}.json --median-scaling",
+             "pred/nope"),
+            ("{nostore} --domain d --layer pred/x --out {tmp}.json --median-scaling",
+             "{nostore}"),
         ],
     ),
     "dsttrain run": Entry(
@@ -246,11 +267,11 @@ MATRIX: dict[str, Entry] = {
             (TRAIN.replace("--domains d", "--domains d,,e"), "--domains"),
             (TRAIN.replace("{store}", "{nostore}"), "{nostore}"),
             (TRAIN + " --domain-weights 1,x", "--domain-weights"),
-            (TRAIN + " --motion-layer masks/nope", "masks/nope"),
+            (TRAIN + " --layer masks/nope", "masks/nope"),
             (TRAIN + " --encoder-weights {missing}", "--encoder-weights"),
             (TRAIN + " --init {missing}", "--init"),
             (TRAIN + " --epochs 2", "--epochs"),
-            (TRAIN.replace("32x32", "100x64"), "--size"),
+            (TRAIN.replace("64x32", "100x64"), "--size"),
             (TRAIN.replace("--out {tmp}", "--out {file}"), "--out"),
         ],
     ),
@@ -265,8 +286,8 @@ MATRIX: dict[str, Entry] = {
     "dsttrain train-seg": Entry(
         "{store} --domains d --out {tmp}",
         [
-            ("{store} --domains nope --out {tmp} --size 32x32 --steps 1", "nope"),
-            ("{nostore} --domains d --out {tmp} --size 32x32 --steps 1", "{nostore}"),
+            ("{store} --domains nope --out {tmp} --size 64x32 --steps 1", "nope"),
+            ("{nostore} --domains d --out {tmp} --size 64x32 --steps 1", "{nostore}"),
             ("{store} --domains d,,e --out {tmp} --steps 1", "--domains"),
             ("{store} --domains d --out {file}/run --steps 1", "--out"),
         ],
@@ -279,20 +300,8 @@ MATRIX: dict[str, Entry] = {
 
 
 # -- discovery ------------------------------------------------------------------------------
-def _leaves(
-    parser: argparse.ArgumentParser, prefix: str
-) -> Iterator[tuple[str, argparse.ArgumentParser]]:
-    """``(command path, parser)`` of every subcommand that has no subcommands of its own."""
-    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
-    if not subs:
-        yield prefix, parser
-    for action in subs:
-        for name, child in action.choices.items():
-            yield from _leaves(child, f"{prefix} {name}")
-
-
 def _commands() -> dict[str, argparse.ArgumentParser]:
-    return {path: p for cli, build in PARSERS.items() for path, p in _leaves(build(), cli)}
+    return {path: p for build in PARSERS.values() for path, p in subcommands(build())}
 
 
 COMMANDS = _commands()
@@ -367,6 +376,8 @@ def _run(command: str, argv: list[str], capsys: pytest.CaptureFixture[str]) -> t
 def _check_one_line(err: str, token: str, rc: int) -> str:
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert rc in (1, 2), f"exit status {rc}, expected 1 or 2; stderr: {err!r}"
+    usage = lines[:1] and lines[0].startswith(("UsageError:", "PlanError:"))
+    assert (rc == 2) == bool(usage), f"a usage error exits 2, any other error 1: {rc} {err!r}"
     assert "Traceback" not in err, err
     assert len(lines) == 1, f"expected one stderr line, got {len(lines)}: {err!r}"
     assert ONE_LINE.match(lines[0]), f"not 'TypeName: message': {lines[0]!r}"
@@ -405,7 +416,7 @@ def _generated() -> list[tuple[str, str, str]]:
         for a in p._actions:
             if not a.option_strings or isinstance(a, argparse._SubParsersAction):
                 continue
-            flag = a.option_strings[-1]
+            flag = next(o for o in a.option_strings if o.startswith("--"))
             for bad in getattr(a.type, "bad_examples", ()):
                 cases.append((path, flag, bad))
             if a.choices is not None:
@@ -435,10 +446,270 @@ def test_generated_cases_cover_the_kinds_of_wrong_value() -> None:
     assert len({c for c, _, _ in GENERATED}) >= 15  # options of most commands are checked
 
 
+# -- the grammar both commands share (docs/cli.md) ----------------------------------------------
+def _relaxed(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """``parser`` with its existence checks of input files and folders off (an example names
+    files a reader would have): every other validator still runs."""
+    stack = [parser]
+    while stack:
+        p = stack.pop()
+        for a in p._actions:
+            if a.type in (existing_file, existing_dir):
+                a.type = None
+            if isinstance(a, argparse._SubParsersAction):
+                stack.extend(a.choices.values())
+    return parser
+
+
+def _parse(cli: str, argv: list[str], *, relaxed: bool = False) -> argparse.Namespace:
+    parser = PARSERS[cli]()
+    return (_relaxed(parser) if relaxed else parser).parse_args(argv)
+
+
+def test_every_option_has_help_and_shows_its_default() -> None:
+    """Help text on every option; an option that takes a value says its default (the
+    formatter adds ``(default: X)``; a ``None`` default's help says what leaving it out
+    does); only an old spelling may be hidden."""
+    problems = []
+    for path, p in COMMANDS.items():
+        fmt = HelpFormatter(path)
+        one_of = {id(a) for g in p._mutually_exclusive_groups if g.required
+                  for a in g._group_actions}  # one of them is required: no default
+        for a in p._actions:
+            if isinstance(a, argparse._HelpAction):
+                continue
+            name = a.option_strings[0] if a.option_strings else a.dest
+            if a.help == argparse.SUPPRESS:
+                if not (isinstance(a, Renamed) and set(a.old) == set(a.option_strings)):
+                    problems.append(f"{path} {name}: hidden, and not an old spelling")
+                continue
+            if not (a.help or "").strip():
+                problems.append(f"{path} {name}: no help text")
+                continue
+            text = fmt._expand_help(a)
+            if not a.option_strings or a.nargs == 0 or a.required or id(a) in one_of \
+                    or a.default is argparse.SUPPRESS:
+                continue
+            if "default" not in text:
+                problems.append(f"{path} {name}: the help does not say its default: {text!r}")
+            elif a.default is not None and str(a.default) not in text:
+                problems.append(f"{path} {name}: default {a.default!r} not shown: {text!r}")
+    assert not problems, "\n".join(problems)
+
+
+def test_every_subcommand_help_has_examples_that_parse(capsys: pytest.CaptureFixture[str]
+                                                       ) -> None:
+    """The epilog of every subcommand's help is ``example(s):`` and command lines of that
+    subcommand, each of which parses (input files need not exist) in today's spellings."""
+    for path, p in COMMANDS.items():
+        lines = (p.epilog or "").splitlines()
+        assert lines and lines[0].startswith("example"), f"{path}: no example in its help"
+        assert p.epilog is not None and p.epilog.split("\n", 1)[1] in p.format_help(), path
+        examples = [ln.strip() for ln in lines[1:] if ln.strip()]
+        assert examples and all(e.startswith(f"{path} ") for e in examples), (path, examples)
+        for example in examples:
+            cli, *argv = shlex.split(example.split("   (", 1)[0])
+            capsys.readouterr()
+            try:
+                ns = _parse(cli, argv, relaxed=True)
+            except SystemExit:
+                pytest.fail(f"{path}: its example does not parse: {example}\n"
+                            f"{capsys.readouterr().err}")
+            assert ns.prog == path
+            assert "DeprecationWarning" not in capsys.readouterr().err, example
+
+
+def test_readme_and_cli_doc_commands_parse(capsys: pytest.CaptureFixture[str]) -> None:
+    """Every ``dstdata``/``dsttrain`` line of a bash block in README.md and docs/cli.md
+    parses in today's spellings (no DeprecationWarning)."""
+    root = Path(__file__).resolve().parents[1]
+    found = 0
+    for doc in ("README.md", "docs/cli.md"):
+        text = (root / doc).read_text()
+        for block in re.findall(r"```bash\n(.*?)```", text, re.S):
+            for line in block.splitlines():
+                line = line.split("#", 1)[0].split("&&")[0].strip()
+                if not line.startswith(("dstdata ", "dsttrain ")) or "…" in line:
+                    continue
+                cli, *argv = shlex.split(line)
+                capsys.readouterr()
+                try:
+                    _parse(cli, argv, relaxed=True)
+                except SystemExit:
+                    pytest.fail(f"{doc}: {line}\n{capsys.readouterr().err}")
+                assert "DeprecationWarning" not in capsys.readouterr().err, (doc, line)
+                found += 1
+    assert found >= 15, found
+
+
+SIZED = {"dstdata synth", "dstdata adjust", "dsttrain train", "dsttrain predict",
+         "dsttrain train-seg"}
+
+
+def test_one_size_convention_everywhere() -> None:
+    """Every ``--size`` of both commands is WxH (width first): the validator, the metavar and
+    the help say so, and no validator of the other order is left."""
+    import dstdata.cli_args as cli_args
+
+    sized = {path: a for path, p in COMMANDS.items() for a in p._actions
+             if "--size" in a.option_strings}
+    assert set(sized) == SIZED
+    for path, a in sized.items():
+        assert a.type in (size_wxh, size_wxh32) and a.metavar == "WxH", path
+        assert "WxH" in (a.help or ""), path
+    assert not [n for n in cli_args.__all__ if "hxw" in n.lower()]
+    assert size_wxh("1024x320") == (1024, 320) and size_wxh32("640×192") == (640, 192)
+    assert _parse("dsttrain", ["train", "s", "--domains", "a", "--mode", "self", "--out",
+                               "r", "--size", "640x192"]).size == (640, 192)
+
+
+def test_an_aspect_against_the_target_is_refused_naming_the_convention() -> None:
+    """A size whose orientation (or pixel aspect, beyond 25 %) contradicts its reference is
+    refused, naming the convention, the reference and the swapped size; --force-aspect keeps
+    it; the paper's own canvases pass."""
+    from dstdata.camera import aspect_conflict, check_aspect
+    from dstdata.errors import UsageError
+
+    for size, ref in (((1024, 320), (1242, 375)), ((960, 608), (1936, 1216)),
+                      ((800, 488), (1600, 900)), ((160, 96), (256, 160)), ((64, 64), (60, 56))):
+        assert aspect_conflict(*size, *ref) is None, (size, ref)
+    for size, ref in (((320, 1024), (1242, 375)), ((96, 160), (1936, 1216)),
+                      ((64, 60), (56, 60)), ((1024, 320), (1936, 1216))):
+        assert aspect_conflict(*size, *ref) is not None, (size, ref)
+    with pytest.raises(UsageError) as exc:
+        check_aspect((96, 160), (1936, 1216), what="--size", reference_what="target 'ddad'")
+    text = str(exc.value)
+    assert text.startswith("--size 96x160 is portrait") and "target 'ddad' 1936x1216" in text
+    assert "WxH" in text and "did you mean 160x96?" in text and "--force-aspect" in text
+    check_aspect((96, 160), (1936, 1216), what="--size", reference_what="t", force=True)
+
+
+def test_toml_sizes_are_wxh_and_an_old_bare_pair_is_refused() -> None:
+    """``[train] size`` and ``[adjust] canvas`` take "WxH" or {width, height}; the bare pair
+    keeps its old meaning in ``canvas`` ([W, H]) and is refused in ``size`` (it was [H, W]),
+    naming the spelling that means what it meant."""
+    from dstdata.errors import InvalidValueError
+    from dsttrain.pipeline.config import parse_config
+
+    def cfg(**tables: dict[str, object]) -> object:
+        return parse_config({"run": {"store": "s", "source": "a", "target": "b"}, **tables})
+
+    for spelled in ("160x96", {"width": 160, "height": 96}):
+        c = cfg(adjust={"canvas": spelled}, train={"size": spelled})
+        assert c.adjust.canvas == (160, 96) and c.train.size == (96, 160)  # (W, H) / (H, W)
+    assert cfg(adjust={"canvas": [160, 96]}).adjust.canvas == (160, 96)
+    with pytest.raises(InvalidValueError, match=r'\[train\]\.size = \[96, 160\]: a bare pair.*'
+                       r'"160x96" \(WxH\)'):
+        cfg(train={"size": [96, 160]})
+    for bad in ("160", "0x96", "96 by 160", {"w": 1, "h": 2}, [1, 2, 3]):
+        with pytest.raises(InvalidValueError, match="WxH"):
+            cfg(adjust={"canvas": bad})
+
+
+def test_usage_errors_exit_2_and_every_subcommand_has_the_shared_options(
+        places: dict[str, str], capsys: pytest.CaptureFixture[str]) -> None:
+    """A usage error is one line and exit 2 in every subcommand of both commands; each has
+    -v/-q/--no-progress; both commands have --version."""
+    for path, p in COMMANDS.items():
+        assert {"verbose", "quiet", "no_progress"} <= {a.dest for a in p._actions}, path
+        argv = [*_argv(path, MATRIX[path].base, places), "--no-such-option"]
+        rc, _, err = _run(path, argv, capsys)
+        line = _check_one_line(err, "--no-such-option", rc)
+        assert rc == 2 and line.startswith(f"UsageError: {path}: "), line
+    for cli in MAINS:
+        with pytest.raises(SystemExit) as exc:
+            MAINS[cli](["--version"])
+        assert exc.value.code == 0 and capsys.readouterr().out.strip() == f"{cli} 0.1.0"
+    from dstdata.cli_args import show_progress
+
+    assert show_progress(_parse("dstdata", ["info", "s"]))
+    for argv in (["info", "s", "-q"], ["info", "s", "--no-progress"], ["-q", "info", "s"]):
+        assert not show_progress(_parse("dstdata", argv)), argv
+    assert _parse("dsttrain", ["-v", "export-onnx", "r", "--out", "o"]).verbose == 1
+    assert _parse("dsttrain", ["export-onnx", "r", "--out", "o", "-vv"]).verbose == 2
+
+
+#: commands whose Ctrl-C hint says how to resume (they write a store or a run)
+RESUMABLE = {"dstdata ingest", "dstdata adjust", "dstdata segment", "dstdata masks",
+             "dstdata layers import", "dstdata repair", "dsttrain predict", "dsttrain run",
+             "dsttrain demo"}
+
+
+def test_ctrl_c_anywhere_is_one_line_and_exit_130(places: dict[str, str],
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    """KeyboardInterrupt out of any subcommand of either command: exit 130 and one
+    ``interrupted: COMMAND …`` line; the writers' says how to resume (the real signal, with
+    worker processes and the store checked after it, is tests/test_cli_faults.py)."""
+
+    def interrupted(args: argparse.Namespace) -> int:
+        raise KeyboardInterrupt
+
+    for path, entry in MATRIX.items():
+        parser = PARSERS[path.split()[0]]()
+        dict(subcommands(parser))[path].set_defaults(handler=interrupted)
+        capsys.readouterr()
+        rc = run_command(parser, _argv(path, entry.base, places))
+        out, err = capsys.readouterr()
+        lines = err.splitlines()
+        assert rc == 130 and out == "" and len(lines) == 1, (path, rc, err)
+        assert lines[0].startswith(f"interrupted: {path} stopped by Ctrl-C"), lines
+        assert ("resume" in lines[0]) == (path in RESUMABLE), lines
+
+
+#: old spellings that keep working: (command, old arguments, new arguments, the old flag)
+OLD_SPELLINGS = [
+    ("dstdata ingest", "kitti R --store S", "kitti R S", "--store"),
+    ("dstdata adjust", "S --source a --target b --size 64x32 --out c",
+     "S --source a --target b --size 64x32 --into c", "--out"),
+    ("dstdata masks", "S --domain d --unsup pred/a --sup pred/b --out masks/m",
+     "S --domain d --unsup pred/a --sup pred/b --into masks/m", "--out"),
+    ("dstdata layers import", "S --domain d --name pred/x --from f.npz",
+     "S --domain d --into pred/x --from f.npz", "--name"),
+    ("dstdata layers remove", "S --domain d --name pred/x", "S --domain d --layer pred/x",
+     "--name"),
+    ("dstdata layers export", "S --domain d --name pred/x --out f.npz",
+     "S --domain d --layer pred/x --out f.npz", "--name"),
+    ("dstdata layers list", "S --name pred/x", "S --layer pred/x", "--name"),
+    ("dsttrain train", "S --domains d --mode self --out r --motion-layer masks/m",
+     "S --domains d --mode self --out r --layer masks/m", "--motion-layer"),
+]
+
+
+@pytest.mark.parametrize(("command", "old", "new", "flag"), OLD_SPELLINGS,
+                         ids=[f"{c} {f}" for c, _, _, f in OLD_SPELLINGS])
+def test_old_spellings_parse_the_same_with_one_deprecation_line(
+        command: str, old: str, new: str, flag: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cli, *sub = command.split()
+    capsys.readouterr()
+    a = vars(_parse(cli, [*sub, *old.split()]))
+    err = capsys.readouterr().err.splitlines()
+    b = vars(_parse(cli, [*sub, *new.split()]))
+    assert capsys.readouterr().err == ""
+    if flag == "--store":
+        a["store"], a["store_option"] = a.pop("store_option"), None
+    assert a == b
+    assert len(err) == 1 and err[0].startswith(f"DeprecationWarning: {command}: {flag} "), err
+    assert "docs/cli.md" in err[0] and "still works" in err[0]
+
+
+def test_the_store_forms_old_pred_spelling_reads_the_layer(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """``fit-scale``/``evaluate STORE --pred pred/NAME`` (the old spelling) is --layer."""
+    for command in ("fit-scale", "evaluate"):
+        ns = _parse("dsttrain", [command, "S", "--domain", "d", "--pred", "pred/x", "--out",
+                                 "f.json"])
+        capsys.readouterr()
+        assert tcli._check_form(ns) and ns.layer == "pred/x"
+        err = capsys.readouterr().err.splitlines()
+        assert len(err) == 1 and err[0].startswith(f"DeprecationWarning: dsttrain {command}: "
+                                                   "--pred"), err
+
+
 # -- subprocesses: nothing but the one line ------------------------------------------------------
 SUBPROCESS = [
     ("dstdata show", "{store} --domain d --index 99 --out {tmp}.png", "--index 99"),
-    ("dstdata ingest", "kitti {kitti} --store {tmp} --limit -1", "--limit"),
+    ("dstdata ingest", "kitti {kitti} {tmp} --limit -1", "--limit"),
     ("dsttrain fit-scale", NPZ_FORM + " --cap -5", "--cap"),
 ]
 
@@ -462,7 +733,7 @@ def test_train_with_a_wrong_domain_writes_no_run(places: dict[str, str],
     as 'already holds a run')."""
     out = Path(places["root"]) / "typo-run"
     argv = ["train", places["store"], "--domains", "nope", "--mode", "self", "--out", str(out),
-            "--size", "32x32", "--steps", "1"]
+            "--size", "64x32", "--steps", "1"]
     rc, _, err = _run("dsttrain train", argv, capsys)
     _check_one_line(err, "nope", rc)
     assert not (out / "config.json").exists()

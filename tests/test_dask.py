@@ -251,7 +251,7 @@ def test_scheduler_flag_and_errors(tmp_path: Path) -> None:
     from dstdata.cli import main
 
     with pytest.raises(SystemExit) as exit_:
-        main(["adjust", str(tmp_path / "s"), "--source", "f", "--out", "g", "--size", "8x8",
+        main(["adjust", str(tmp_path / "s"), "--source", "f", "--into", "g", "--size", "8x8",
               "--fx", "5", "--fy", "5", "--cx", "4", "--cy", "4", "--scheduler", "local:x"])
     assert exit_.value.code == 2
     with pytest.raises(UsageError, match="not both"):

@@ -66,7 +66,7 @@ def test_npz_import_export_round_trip(
     np.savez(src, **{_key(i): p for i, p in enumerate(planes)})
     assert (
         _run(
-            "layers", "import", mixed.url, "--domain", "d", "--name", "pred/ext", "--from", str(src)
+            "layers", "import", mixed.url, "--domain", "d", "--into", "pred/ext", "--from", str(src)
         )
         == 0
     )
@@ -81,7 +81,7 @@ def test_npz_import_export_round_trip(
     out = tmp_path / "out" / "back.npz"
     assert (
         _run(
-            "layers", "export", mixed.url, "--domain", "d", "--name", "pred/ext", "--out", str(out)
+            "layers", "export", mixed.url, "--domain", "d", "--layer", "pred/ext", "--out", str(out)
         )
         == 0
     )
@@ -93,7 +93,7 @@ def test_npz_import_export_round_trip(
     # the same import again: nothing to do
     assert (
         _run(
-            "layers", "import", mixed.url, "--domain", "d", "--name", "pred/ext", "--from", str(src)
+            "layers", "import", mixed.url, "--domain", "d", "--into", "pred/ext", "--from", str(src)
         )
         == 0
     )
@@ -102,7 +102,7 @@ def test_npz_import_export_round_trip(
     np.savez(src, **{_key(i): p * 2 for i, p in enumerate(planes)})
     assert (
         _run(
-            "layers", "import", mixed.url, "--domain", "d", "--name", "pred/ext", "--from", str(src)
+            "layers", "import", mixed.url, "--domain", "d", "--into", "pred/ext", "--from", str(src)
         )
         == 1
     )
@@ -115,7 +115,7 @@ def test_npz_import_export_round_trip(
             mixed.url,
             "--domain",
             "d",
-            "--name",
+            "--into",
             "pred/ext",
             "--from",
             str(src),
@@ -133,7 +133,7 @@ def test_npz_by_index_and_missing_frames_are_reported(
     src = tmp_path / "idx.npz"
     np.savez(src, **{str(i): planes[i] for i in (0, 2, 5)}, stray=planes[0])
     assert (
-        _run("layers", "import", mixed.url, "--domain", "d", "--name", "pred/i", "--from", str(src))
+        _run("layers", "import", mixed.url, "--domain", "d", "--into", "pred/i", "--from", str(src))
         == 0
     )
     out = capsys.readouterr().out
@@ -156,7 +156,7 @@ def test_npy_dir_and_16bit_png_dir_with_scale(mixed: Store, tmp_path: Path) -> N
         np.save(npy / f"{_key(i)}.npy", p)
     assert (
         _run(
-            "layers", "import", mixed.url, "--domain", "d", "--name", "pred/npy", "--from", str(npy)
+            "layers", "import", mixed.url, "--domain", "d", "--into", "pred/npy", "--from", str(npy)
         )
         == 0
     )
@@ -172,7 +172,7 @@ def test_npy_dir_and_16bit_png_dir_with_scale(mixed: Store, tmp_path: Path) -> N
             mixed.url,
             "--domain",
             "d",
-            "--name",
+            "--into",
             "pred/png",
             "--from",
             str(png),
@@ -195,7 +195,7 @@ def test_npy_dir_and_16bit_png_dir_with_scale(mixed: Store, tmp_path: Path) -> N
             mixed.url,
             "--domain",
             "d",
-            "--name",
+            "--into",
             "masks/m",
             "--from",
             str(masks),
@@ -213,7 +213,7 @@ def test_size_mismatch_is_an_error_naming_the_frame_unless_resized(
     planes[2] = np.ones((9, 18), np.float32) * 3  # half of the frame's 36x18
     src = tmp_path / "bad.npz"
     np.savez(src, **{_key(i): p for i, p in enumerate(planes)})
-    argv = ["layers", "import", mixed.url, "--domain", "d", "--name", "pred/r", "--from", str(src)]
+    argv = ["layers", "import", mixed.url, "--domain", "d", "--into", "pred/r", "--from", str(src)]
     assert _run(*argv) == 1
     err = capsys.readouterr().err
     assert (
@@ -239,7 +239,7 @@ def test_list_info_remove_and_show(
     src = tmp_path / "p.npz"
     np.savez(src, **{_key(i): p for i, p in enumerate(planes)})
     assert (
-        _run("layers", "import", mixed.url, "--domain", "d", "--name", "pred/a", "--from", str(src))
+        _run("layers", "import", mixed.url, "--domain", "d", "--into", "pred/a", "--from", str(src))
         == 0
     )
     sem = tmp_path / "sem.npz"
@@ -251,7 +251,7 @@ def test_list_info_remove_and_show(
             mixed.url,
             "--domain",
             "d",
-            "--name",
+            "--into",
             "seg/semantic",
             "--from",
             str(sem),
@@ -307,10 +307,10 @@ def test_list_info_remove_and_show(
     )
     assert _run("show", mixed.url, "--domain", "d", "--layer", "pred/nope", "--out", str(png)) == 2
     capsys.readouterr()
-    assert _run("layers", "remove", mixed.url, "--domain", "d", "--name", "pred/a") == 0
+    assert _run("layers", "remove", mixed.url, "--domain", "d", "--layer", "pred/a") == 0
     assert open_store(mixed.url).domain("d").layers == ("seg/semantic",)
-    assert _run("layers", "remove", mixed.url, "--domain", "d", "--name", "pred/a") == 2
-    assert _run("layers", "remove", mixed.url, "--domain", "d", "--name", "bogus") == 2
+    assert _run("layers", "remove", mixed.url, "--domain", "d", "--layer", "pred/a") == 2
+    assert _run("layers", "remove", mixed.url, "--domain", "d", "--layer", "bogus") == 2
     assert [str(f) for f in validate_store(mixed.url, deep=True) if f.severity == "error"] == []
 
 

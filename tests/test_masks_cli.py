@@ -166,7 +166,7 @@ def test_flags_exactly_the_moving_vehicles(world: World_, capsys: pytest.Capture
     assert "StoreExistsError" in capsys.readouterr().err
     assert np.array_equal(open_store(world.store.url).domain("vk").read("masks/motion", 0),
                           d.read("masks/motion", 0))
-    assert _masks(world, "--dilate", "2", "--out", "masks/dilated") == 0
+    assert _masks(world, "--dilate", "2", "--into", "masks/dilated") == 0
     grown = open_store(world.store.url).domain("vk").read("masks/dilated", 0)
     assert grown.sum() > d.read("masks/motion", 0).sum() and (grown >= d.read("motion", 0)).all()
 
@@ -193,12 +193,12 @@ def _no_partial_layer(store: Store, name: str = "masks/motion2") -> None:
 def test_missing_layer_names_it_and_lists_the_layers(world: World_,
                                                      capsys: pytest.CaptureFixture[str]) -> None:
     assert _run("masks", world.store.url, "--domain", "vk", "--unsup", "pred/nope", "--sup",
-                "pred/sup", "--out", "masks/motion2") == 2
+                "pred/sup", "--into", "masks/motion2") == 2
     err = capsys.readouterr().err
     assert err.startswith("UsageError: domain 'vk' has no layer or array 'pred/nope' (--unsup)")
     assert "'pred/sup'" in err and "'pred/unsup'" in err and "Traceback" not in err
     assert _run("masks", world.store.url, "--domain", "vk", "--unsup", "pred/unsup", "--sup",
-                "pred/sup", "--instance", "seg/instance", "--out", "masks/motion2") == 2
+                "pred/sup", "--instance", "seg/instance", "--into", "masks/motion2") == 2
     assert "no layer or array 'seg/instance' (--instance)" in capsys.readouterr().err
     _no_partial_layer(world.store)
 
@@ -214,18 +214,18 @@ def test_layer_of_another_size_is_refused_before_writing(
     del group["half"]
     group.create_array("half", shape=(N, SIZE[1] // 2, SIZE[0] // 2), dtype="float16")
     assert _run("masks", world.store.url, "--domain", "vk", "--unsup", "pred/unsup", "--sup",
-                "pred/half", "--out", "masks/motion2") == 1
+                "pred/half", "--into", "masks/motion2") == 1
     err = capsys.readouterr().err
     assert err.startswith("ShapeError: domain 'vk': 'pred/half' (--sup) has shape (6, 48, 160), "
                           "the domain is (6, 96, 320)")
     _no_partial_layer(world.store)
     open_store(world.store.url).domain("vk").remove_layer("pred/half")
     assert _run("masks", world.store.url, "--domain", "vk", "--unsup", "pred/unsup", "--sup",
-                "pred/sup", "--semantic", "image", "--out", "masks/motion2") == 1
+                "pred/sup", "--semantic", "image", "--into", "masks/motion2") == 1
     assert "'image' (--semantic) has shape (6, 96, 320, 3)" in capsys.readouterr().err
     _no_partial_layer(world.store)
     assert _run("masks", world.store.url, "--domain", "vk", "--unsup", "pred/unsup", "--sup",
-                "pred/sup", "--instance", "pred/sup", "--out", "masks/motion2") == 1
+                "pred/sup", "--instance", "pred/sup", "--into", "masks/motion2") == 1
     assert "'pred/sup' (--instance) holds float16, expected integer labels" in (
         capsys.readouterr().err)
     _no_partial_layer(world.store)
@@ -239,7 +239,7 @@ def test_frames_without_road_are_reported(world: World_, capsys: pytest.CaptureF
         sem[i] = np.where(sem[i] == 0, 1, sem[i]).astype(np.uint8)
     d = _write(d, "seg/semantic", sem)
     try:
-        assert _masks(world, "--out", "masks/noroad") == 0  # seg/semantic is the default now
+        assert _masks(world, "--into", "masks/noroad") == 0  # seg/semantic is the default now
         out = capsys.readouterr().out
         d = open_store(world.store.url).domain("vk")
         rep = d.layer_sidecar("masks/noroad")["report"]
@@ -314,7 +314,7 @@ def test_show_overlays_the_mask(world: World_, tmp_path: Path,
 def test_symmetric_flags_exactly_the_moving_vehicles_too(world: World_) -> None:
     """``--criterion symmetric``: on this world (moving cars seen infinitely far or at 0.37 of
     their depth, static ones within 5 %) it flags the same vehicles as ``relative``."""
-    assert _masks(world, "--criterion", "symmetric", "--out", "masks/symmetric") == 0
+    assert _masks(world, "--criterion", "symmetric", "--into", "masks/symmetric") == 0
     d = open_store(world.store.url).domain("vk")
     assert _precision_recall(world, d, "masks/symmetric")[:2] == (1.0, 1.0)
     assert d.layer_info("masks/symmetric")["attrs"]["criterion"] == "symmetric"

@@ -172,7 +172,7 @@ def test_cli_repair_from_the_recorded_dataset_root(
     synthesize("kitti", root, SynthConfig(frames=5, size=(96, 32)))
     store, ref = str(tmp_path / "s"), str(tmp_path / "ref")
     for s in (store, ref):
-        assert main(["ingest", "kitti", str(root), "--store", s, "--shard-frames", "2"]) == 0
+        assert main(["ingest", "kitti", str(root), s, "--shard-frames", "2"]) == 0
     d = open_store(store).domain("kitti")
     assert d.attrs["source_root"] == str(root.resolve())
     _flip_chunk_2(d, "depth", 3)

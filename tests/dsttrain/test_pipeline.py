@@ -12,9 +12,9 @@ from typing import Any
 
 import pytest
 
-from dstdata.errors import InvalidValueError, MissingFileError, UsageError
+from dstdata.errors import InvalidValueError, MissingFileError, StoreError, UsageError
 from dsttrain.pipeline.config import load_config, parse_config
-from dsttrain.pipeline.runner import STAGES_FILE, load_state
+from dsttrain.pipeline.runner import STAGES_FILE, StageInterrupted, load_state
 from dsttrain.pipeline.stages import STAGE_NAMES, STAGES
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -184,7 +184,7 @@ def test_the_recipe_end_to_end_on_the_synthetic_world(tmp_path: Path) -> None:
     for name in TABLE_TRAININGS:  # the tables' trainings: one step each (CI time)
         data[name] = {"steps": 1}
     # the smallest nets that exercise every stage (CI time): 64×96 input, MobileNetV2 pose
-    data["train"].update(batch=2, checkpoint_every=1, size=[64, 96], pose_encoder="mobilenetv2")
+    data["train"].update(batch=2, checkpoint_every=1, size="96x64", pose_encoder="mobilenetv2")
     data["fit_scale"].update(method="origin")  # a 6-step net is too flat for pairwise slopes
     data["masks"].update(min_road_px=20)
 
@@ -321,24 +321,38 @@ def _check_tables(run: Path, state: dict[str, Any], store: Path) -> None:
         assert text in report, text
 
 
-def test_an_interrupted_stage_stays_running_and_resumes(tmp_path: Path) -> None:
+@pytest.mark.parametrize(("raised", "status"), [
+    (StageInterrupted("stopped after a checkpoint"), "interrupted"),
+    (KeyboardInterrupt(), "interrupted"),
+    (StoreError("disk full"), "failed"),
+    (RuntimeError("a bug"), "failed"),
+])
+def test_a_stage_stopped_by_ctrl_c_or_an_error_is_never_left_running_and_resumes(
+        tmp_path: Path, raised: BaseException, status: str) -> None:
+    """No stage stays ``running`` once its process is back: Ctrl-C marks it
+    ``interrupted``, an error ``failed`` with the error's one line; either resumes."""
     from dataclasses import replace
 
-    from dsttrain.pipeline.runner import StageContext, StageInterrupted, run_stages
+    from dsttrain.pipeline.runner import StageContext, run_stages
     from dsttrain.pipeline.stages import Names
 
     def stop(ctx: StageContext) -> dict[str, object]:
-        raise StageInterrupted("stopped after a checkpoint")
+        raise raised
 
     stages = tuple(replace(s, fn=stop) if s.name == "segment" else s
                    for s in fakes.FAKE_STAGES)
     cfg = fakes.config()
-    with pytest.raises(StageInterrupted):
+    with pytest.raises(type(raised)):
         run_stages(stages, cfg.sections(), tmp_path, config=cfg, log=lambda _m: None)
     rec = load_state(tmp_path)["stages"]["segment"]
-    assert rec["status"] == "running" and rec["outputs"] is None and rec["seconds"] >= 0
+    assert rec["status"] == status and rec["outputs"] is None and rec["seconds"] >= 0
+    if status == "failed":
+        assert rec["error"] == f"{type(raised).__name__}: {raised}"
+    assert all(r["status"] == "done" for n, r in load_state(tmp_path)["stages"].items()
+               if n != "segment")
     fakes.CALLS.clear()
     assert fakes.run(tmp_path).ran == ORDER[ORDER.index("segment"):]
     assert fakes.CALLS[0] == ("segment", True)
+    assert "error" not in load_state(tmp_path)["stages"]["segment"]
     with pytest.raises(UsageError, match="set \\[run\\] tag"):
         Names(cfg, tmp_path / "my run")

@@ -61,16 +61,16 @@ def work(tmp_path_factory: pytest.TempPathFactory) -> Path:
     nuscenes_writer.write(nu, raw / "nuscenes", version="v1.0-trainval")
     work = base / "work"
     stores = work / "stores"
-    _ingest("kitti", str(kitti), "--store", str(stores / "kitti_ddad"), "--domain", "kitti",
+    _ingest("kitti", str(kitti), str(stores / "kitti_ddad"), "--domain", "kitti",
             "--split", "eigen_zhou,eigen_benchmark")
     shutil.copytree(stores / "kitti_ddad", stores / "ddad_kitti")
-    _ingest("ddad", str(raw / "ddad"), "--store", str(stores / "kitti_ddad"), "--domain",
+    _ingest("ddad", str(raw / "ddad"), str(stores / "kitti_ddad"), "--domain",
             "ddad1", "--camera", "CAMERA_01")
-    _ingest("ddad", str(raw / "ddad"), "--store", str(stores / "ddad_kitti"), "--domain",
+    _ingest("ddad", str(raw / "ddad"), str(stores / "ddad_kitti"), "--domain",
             "ddad9", "--camera", "CAMERA_09")
-    _ingest("vkitti2", str(raw / "vkitti2"), "--store", str(stores / "vkitti2_nuscenes"),
+    _ingest("vkitti2", str(raw / "vkitti2"), str(stores / "vkitti2_nuscenes"),
             "--domain", "vkitti2", "--split", "clone", "--test-fraction", "0.1")
-    _ingest("nuscenes", str(raw / "nuscenes"), "--store", str(stores / "vkitti2_nuscenes"),
+    _ingest("nuscenes", str(raw / "nuscenes"), str(stores / "vkitti2_nuscenes"),
             "--domain", "nuscenes", "--camera", "CAM_FRONT")
     for rel in ("weights/mobilenet_v2-b0353104.pth", "weights/resnet18-f37072fd.pth",
                 "cards/cityscapes-semantic.json", "cards/maskrcnn-coco.json"):
@@ -101,17 +101,17 @@ EXPECT = {
         "[splits] target_test = 'val' (config) → split 'val': 6 frames of ddad1, 6 with GT",
         "scoring: crop 'none', cap 80 m, native resolution",
         # frames 2-11 of the 12 eigen_zhou ones: 1 and 12 lack a neighbour in the store
-        "train-self (self) at 608x960: kitti_on_ddad1[train] 10 triplets + ddad1_on_ddad1[train]"
+        "train-self (self) at 960x608: kitti_on_ddad1[train] 10 triplets + ddad1_on_ddad1[train]"
         " 4 triplets; batch 4: 3 steps/epoch, 20 epochs × 3 steps = 60 steps",
         # KITTI alone at its own aspect (the fixture's 64×24), the training width
-        "train-source-self (self) at 352x960: kitti[train] 10 triplets; batch 4: 2 steps/epoch",
+        "train-source-self (self) at 960x352: kitti[train] 10 triplets; batch 4: 2 steps/epoch",
     ],
     "ddad9_to_kitti.toml": [
         "[splits] source_test = 'val' (config) → split 'val': 6 frames of ddad9, 6 with GT",
         "[splits] target_test = 'eigen_benchmark' (config) → split 'test' (list "
         "dst:kitti_splits/eigen_benchmark/test_files.txt): 652 frames of kitti, 652 with GT",
         "scoring: crop 'garg', cap 80 m, native resolution",
-        "train-target-sup (sup) at 320x1024: kitti_on_kitti[train] 10 triplets; batch 4: "
+        "train-target-sup (sup) at 1024x320: kitti_on_kitti[train] 10 triplets; batch 4: "
         "2 steps/epoch, 20 epochs × 2 steps = 40 steps",
     ],
     "vkitti2_to_nuscenes.toml": [
@@ -120,7 +120,7 @@ EXPECT = {
         "[splits] target_test = 'val' (config) → split 'val': 7 frames of nuscenes, 2 with GT",
         "scoring: crop 'garg', cap 80 m, native resolution",
         # vKITTI2's frame 8 is no target: its next frame is a test frame
-        "train-self (self) at 480x800: vkitti2_on_nuscenes[train] 7 triplets + "
+        "train-self (self) at 800x480: vkitti2_on_nuscenes[train] 7 triplets + "
         "nuscenes_on_nuscenes[train] 5 triplets",
     ],
 }
@@ -214,9 +214,9 @@ def test_benchmark_frames_without_annotated_maps_are_refused(
     for frame in (9, 63):
         (maps / "image_02" / f"{frame:010d}.png").unlink()
     work = tmp_path / "work"
-    _ingest("kitti", str(raw), "--store", str(work / "stores" / "ddad_kitti"), "--domain",
+    _ingest("kitti", str(raw), str(work / "stores" / "ddad_kitti"), "--domain",
             "kitti", "--split", "eigen_zhou,eigen_benchmark")
-    _ingest("kitti", str(raw), "--store", str(work / "stores" / "ddad_kitti"), "--domain",
+    _ingest("kitti", str(raw), str(work / "stores" / "ddad_kitti"), "--domain",
             "ddad9", "--split", "eigen_zhou,eigen_benchmark")  # any labelled source will do
     monkeypatch.chdir(work)
     cfg = _config(tmp_path, "ddad9_to_kitti.toml", source_train="eigen_zhou",

@@ -115,7 +115,7 @@ def test_predict_cli_errors(trained: tuple[Store, Path], tmp_path: Path,
     assert main(["predict", str(tmp_path), store.url, "--domain", "d", "--into", "x"]) == 1
     assert capsys.readouterr().err.startswith("MissingFileError: ")
     assert main(["predict", str(run), store.url, "--domain", "d", "--into", "a/b",
-                 "--no-progress"]) == 1
+                 "--no-progress"]) == 2
     assert capsys.readouterr().err.startswith("UsageError: layer name 'pred/a/b'")
     assert main(["predict", str(run), store.url, "--domain", "d", "--into", "x",
                  "--checkpoint", "nope.pt"]) == 1

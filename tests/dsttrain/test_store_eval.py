@@ -90,7 +90,7 @@ def test_fit_scale_on_a_store_equals_the_npz_form(store: tuple[Store, list[Frame
     p, g = _npz(tmp_path, frames, [2, 3, 4, 5])
     assert main(["fit-scale", "--pred", p, "--gt", g, "--filter", "0.15",
                  "--out", str(tmp_path / "npz.json")]) == 0
-    assert main(["fit-scale", s.url, "--domain", "src", "--pred", "pred/a", "--split", "test",
+    assert main(["fit-scale", s.url, "--domain", "src", "--layer", "pred/a", "--split", "test",
                  "--filter", "0.15", "--out", str(tmp_path / "store.json"),
                  "--plot", str(tmp_path / "scatter.png")]) == 0
     a, b = _json(tmp_path / "npz.json"), _json(tmp_path / "store.json")
@@ -109,7 +109,7 @@ def test_fit_scale_subsampled_equals_the_npz_form(store: tuple[Store, list[Frame
     args = ["--method", "origin", "--max-points", "500", "--cap", "50"]
     assert main(["fit-scale", "--pred", p, "--gt", g, *args,
                  "--out", str(tmp_path / "npz.json")]) == 0
-    assert main(["fit-scale", s.url, "--domain", "src", "--pred", "pred/a", *args,
+    assert main(["fit-scale", s.url, "--domain", "src", "--layer", "pred/a", *args,
                  "--out", str(tmp_path / "store.json")]) == 0
     a, b = _json(tmp_path / "npz.json"), _json(tmp_path / "store.json")
     assert a["all"] == b["all"] and b["split"] is None
@@ -128,7 +128,7 @@ def test_evaluate_on_a_store_equals_the_npz_form(store: tuple[Store, list[Frame]
     assert main(["evaluate", "--pred", p, "--gt", g, *common,
                  "--out", str(tmp_path / "npz.json")]) == 0
     out = tmp_path / "store.json"
-    assert main(["evaluate", s.url, "--domain", "src", "--pred", "pred/a", "--split", "test",
+    assert main(["evaluate", s.url, "--domain", "src", "--layer", "pred/a", "--split", "test",
                  *common, "--out", str(out), "--per-frame", str(tmp_path / "f.csv")]) == 0
     a, b = _json(tmp_path / "npz.json"), _json(out)
     assert b["metrics"] == a
@@ -149,23 +149,23 @@ def test_evaluate_on_a_store_equals_the_npz_form(store: tuple[Store, list[Frame]
 def test_cli_errors_name_the_problem(store: tuple[Store, list[Frame]], tmp_path: Path,
                                      capsys: pytest.CaptureFixture[str]) -> None:
     s, _ = store
-    out = str(tmp_path / "x.json")
-    assert main(["fit-scale", s.url, "--domain", "src", "--pred", "pred/nope",
-                 "--out", out]) == 1
+    out = str(tmp_path / "x.json")  # every case is a usage error: exit 2
+    assert main(["fit-scale", s.url, "--domain", "src", "--layer", "pred/nope",
+                 "--out", out]) == 2
     err = capsys.readouterr().err
     assert err.startswith("UsageError:") and "pred/nope" in err and "pred/a" in err
-    assert main(["fit-scale", s.url, "--domain", "src", "--pred", "pred/a", "--gt", "g.npz",
-                 "--out", out]) == 1
+    assert main(["fit-scale", s.url, "--domain", "src", "--layer", "pred/a", "--gt", "g.npz",
+                 "--out", out]) == 2
     assert "--gt is for the .npz form" in capsys.readouterr().err
-    assert main(["evaluate", s.url, "--domain", "src", "--pred", "pred/a", "--split", "val",
-                 "--median-scaling", "--out", out]) == 1
+    assert main(["evaluate", s.url, "--domain", "src", "--layer", "pred/a", "--split", "val",
+                 "--median-scaling", "--out", out]) == 2
     assert "'val'" in capsys.readouterr().err
-    assert main(["evaluate", s.url, "--domain", "src", "--pred", "pred/a", "--out", out]) == 1
+    assert main(["evaluate", s.url, "--domain", "src", "--layer", "pred/a", "--out", out]) == 2
     assert "--median-scaling" in capsys.readouterr().err
-    assert main(["evaluate", s.url, "--domain", "src", "--pred", "pred/a", "--native",
-                 "--median-scaling", "--out", out]) == 1
+    assert main(["evaluate", s.url, "--domain", "src", "--layer", "pred/a", "--native",
+                 "--median-scaling", "--out", out]) == 2
     assert "not a derived domain" in capsys.readouterr().err
-    assert main(["fit-scale", "--pred", "p.npz", "--out", out]) == 1
+    assert main(["fit-scale", "--pred", "p.npz", "--out", out]) == 2
     assert "STORE" in capsys.readouterr().err
     assert not Path(out).exists()
 

@@ -224,8 +224,9 @@ def test_init_starts_from_another_runs_networks(tmp_path: Path) -> None:
 # ----------------------------------------------------------------------------- CLI
 
 
-def _train_args(store: Store, out: Path, *extra: str) -> list[str]:
-    return ["train", store.url, "--domains", "a,b", "--mode", "sup", "--out", str(out),
+def _train_args(store: Store | str, out: Path, *extra: str) -> list[str]:
+    url = store if isinstance(store, str) else store.url
+    return ["train", url, "--domains", "a,b", "--mode", "sup", "--out", str(out),
             "--batch", "2", "--no-progress", *extra]
 
 
@@ -234,7 +235,10 @@ def test_cli_trains_and_resumes(tmp_path: Path, capsys: pytest.CaptureFixture[st
     # 3 steps = one epoch: the resumed run starts exactly at an epoch end
     assert main(_train_args(store, tmp_path / "run", "--steps", "3")) == 0
     assert "finished at step 3 (epoch 0)" in capsys.readouterr().out
-    assert main(_train_args(store, tmp_path / "run", "--steps", "4", "--resume")) == 0
+    # the same store and run spelled relative (and with a trailing slash) are the same run
+    moved = os.path.relpath(store.url) + "/"
+    assert main(_train_args(moved, Path(os.path.relpath(tmp_path / "run")), "--steps", "4",
+                            "--resume")) == 0, capsys.readouterr().err
     assert "finished at step 4 (epoch 1)" in capsys.readouterr().out
     ckpt = load_checkpoint(tmp_path / "run" / "checkpoints" / "last.pt")
     assert ckpt["step"] == 4 and ckpt["epoch"] == 1 and ckpt["sampler"]["batches"] == 1
@@ -250,7 +254,8 @@ def test_cli_trains_and_resumes(tmp_path: Path, capsys: pytest.CaptureFixture[st
 def test_cli_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                  extra: tuple[str, ...], message: str) -> None:
     store = tiny_store(tmp_path / "store")
-    assert main(_train_args(store, tmp_path / "run", "--steps", "1", *extra)) == 1
+    usage = message.startswith("UsageError")  # usage errors exit 2 in both commands
+    assert main(_train_args(store, tmp_path / "run", "--steps", "1", *extra)) == (2 if usage else 1)
     err = capsys.readouterr().err.strip()
     assert err.startswith(message) and "\n" not in err
 
@@ -266,7 +271,8 @@ def test_cli_steps_and_epochs_exclude_each_other(tmp_path: Path) -> None:
 def test_cuda_without_cuda_is_a_clear_error(tmp_path: Path,
                                             capsys: pytest.CaptureFixture[str]) -> None:
     store = tiny_store(tmp_path / "store")
-    assert main(_train_args(store, tmp_path / "run", "--steps", "1", "--device", "cuda")) == 1
+    # a usage error: exit 2
+    assert main(_train_args(store, tmp_path / "run", "--steps", "1", "--device", "cuda")) == 2
     err = capsys.readouterr().err
     assert err.startswith("UsageError: --device cuda: CUDA is not available")
     assert "use --device cpu" in err and not (tmp_path / "run").exists()
@@ -293,6 +299,8 @@ def test_ctrl_c_writes_a_checkpoint_and_exits_130(tmp_path: Path) -> None:
             proc.kill()
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "interrupted at step" in out
+    (line,) = err.splitlines()  # exactly one line on stderr, saying how to go on
+    assert line.startswith("interrupted: dsttrain train stopped at step ") and "--resume" in line
     ckpt = load_checkpoint(run / "checkpoints" / "last.pt")
     rows = read_log(run)
     assert ckpt["step"] == len(rows) >= 1 and rows[-1]["step"] == ckpt["step"]

@@ -57,10 +57,17 @@ def test_fit_scale_origin_without_filter(split: tuple[Path, Path, list, list],
     p, g, preds, gts = split
     out = tmp_path / "fit.json"
     assert main(["fit-scale", "--pred", str(p), "--gt", str(g), "--method", "origin",
-                 "--out", str(out)]) == 0
+                 "--filter", "none", "--out", str(out)]) == 0
     data = json.loads(out.read_text())
     assert data["filtered"] is None
     assert data["G_dscale"] == fit_scale(preds, gts, method="origin").G_dscale
+    # the default is the paper's filter, as dsttrain run's: G_dscale is the filtered fit
+    assert main(["fit-scale", "--pred", str(p), "--gt", str(g), "--method", "origin",
+                 "--out", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["filtered"]["remaining_fraction"] < 1
+    assert data["G_dscale"] == data["filtered"]["G_dscale"] == fit_scale(
+        preds, gts, method="origin", max_abs_rel_norm=0.15).G_dscale
 
 
 def test_evaluate_with_fit_json_and_median_scaling(split: tuple[Path, Path, list, list],
@@ -96,7 +103,7 @@ def test_errors_print_type_and_message(split: tuple[Path, Path, list, list], tmp
     np.savez(tmp_path / "few.npz", *preds[:3])
     out = str(tmp_path / "m.json")
     assert main(["evaluate", "--pred", str(tmp_path / "few.npz"), "--gt", str(g),
-                 "--out", out]) == 1
+                 "--out", out]) == 2  # a usage error
     assert capsys.readouterr().err.startswith("UsageError: ")
     assert main(["evaluate", "--pred", str(tmp_path / "nope.npz"), "--gt", str(g),
                  "--out", out]) == 1

@@ -43,8 +43,8 @@ def test_train_export_segment(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     store = _world(tmp_path / "store")
     run, out = tmp_path / "run", tmp_path / "export"
     assert dsttrain_main(["train-seg", store.url, "--domains", "world", "--out", str(run),
-                          "--size", "32x64", "--steps", "20", "--batch", "2", "--lr", "3e-3",
-                          "--no-progress"]) == 0
+                          "--size", "64x32", "--force-aspect", "--steps", "20", "--batch", "2",
+                          "--lr", "3e-3", "--no-progress"]) == 0
     assert dsttrain_main(["export-onnx", str(run), "--out", str(out)]) == 0
     card = load_card(out / "card.json")
     assert card.size == (32, 64) and card.family == "semantic-logits"
@@ -78,6 +78,6 @@ def test_train_seg_refuses_a_domain_without_labels(tmp_path: Path,
     write_frames(s, "bare", frames, spec=spec_for_frames(frames))
     rc = dsttrain_main(["train-seg", s.url, "--domains", "bare", "--out",
                         str(tmp_path / "r"), "--steps", "1", "--size", "32x32"])
-    assert rc == 1 and "has no semantic array to train on" in capsys.readouterr().err
+    assert rc == 2 and "has no semantic array to train on" in capsys.readouterr().err
     rc = dsttrain_main(["export-onnx", str(tmp_path / "none"), "--out", str(tmp_path / "o")])
     assert rc == 1 and "no segmenter checkpoint" in capsys.readouterr().err

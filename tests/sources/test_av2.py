@@ -361,7 +361,7 @@ def test_cli_synth_and_ingest(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     out, store = tmp_path / "av2", str(tmp_path / "s")
     assert main(["synth", "--format", "av2", "--out", str(out), "--frames", "2",
                  "--size", "48x64"]) == 0
-    assert main(["ingest", "av2", str(out), "--store", store, "--camera", CAMERA]) == 0
+    assert main(["ingest", "av2", str(out), store, "--camera", CAMERA]) == 0
     assert "domain av2: 2 frames" in capsys.readouterr().out
     assert main(["validate", store]) == 0
 

@@ -150,7 +150,7 @@ def test_hood_crop_and_keep(tree: tuple[Path, list[Recording]], ingested: Domain
 
     root, _recs = tree
     store = tmp_path / "s"
-    assert main(["ingest", "cityscapes", str(root), "--store", str(store), "--hood", "keep",
+    assert main(["ingest", "cityscapes", str(root), str(store), "--hood", "keep",
                  "--split", "train"]) == 0
     from dstdata.store import open_store
 
@@ -166,7 +166,7 @@ def test_hood_crop_and_keep(tree: tuple[Path, list[Recording]], ingested: Domain
     np.testing.assert_array_equal(ingested.read("image", 19), image[:CROP_H])
     np.testing.assert_array_equal(ingested.read("depth", 19), depth[:CROP_H])
     with pytest.raises(SystemExit) as exit_:
-        main(["ingest", "cityscapes", str(root), "--store", str(store), "--hood", "no"])
+        main(["ingest", "cityscapes", str(root), str(store), "--hood", "no"])
     assert exit_.value.code == 2
     with pytest.raises(UsageError, match=r"hood='no'"):
         CityscapesSource(root, SourceOptions(hood="no"))

@@ -390,7 +390,7 @@ def test_pickles_and_cli(copy: Path, tmp_path: Path, capsys: pytest.CaptureFixtu
     src.load(ref)  # fills the calibration cache, which does not travel
     clone = pickle.loads(pickle.dumps(src))
     np.testing.assert_array_equal(clone.load(ref).depth, src.load(ref).depth)
-    assert main(["ingest", "ddad", str(copy), "--store", str(tmp_path / "s"), "--split",
+    assert main(["ingest", "ddad", str(copy), str(tmp_path / "s"), "--split",
                  "val", "--camera", "camera_01"]) == 0
     assert "domain ddad: 3 frames" in capsys.readouterr().out
 

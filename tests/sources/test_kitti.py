@@ -531,7 +531,7 @@ def test_cli_ingest(tree: Tree, tmp_path: Path, capsys: pytest.CaptureFixture[st
     from dstdata.cli import main
 
     url = str(tmp_path / "cli-store")
-    assert main(["ingest", "kitti", str(tree.root), "--store", url, "--split", "eigen",
+    assert main(["ingest", "kitti", str(tree.root), url, "--split", "eigen",
                  "--camera", "r"]) == 0
     d = open_store(url).domain("kitti")
     assert len(d) == N_A

@@ -184,7 +184,7 @@ def test_cli_option_and_domain_attrs(drive: tuple[Path, Recording], tmp_path: Pa
     root, _ = drive
     store = tmp_path / "s"
     for mode in ("none", "ego"):
-        assert main(["ingest", "kitti", str(root), "--store", str(store), "--domain", mode,
+        assert main(["ingest", "kitti", str(root), str(store), "--domain", mode,
                      "--depth", "velodyne", "--lidar-compensation", mode]) == 0
     s = Store.open(store)
     assert s.domain("none").attrs["lidar_compensation"] == "none"
@@ -195,7 +195,7 @@ def test_cli_option_and_domain_attrs(drive: tuple[Path, Recording], tmp_path: Pa
     row = s.domain("ego").row(1)
     assert any(f.endswith("velodyne_points/timestamps_start.txt") for f in row["source_files"])
     with pytest.raises(SystemExit):
-        main(["ingest", "kitti", str(root), "--store", str(store), "--lidar-compensation", "x"])
+        main(["ingest", "kitti", str(root), str(store), "--lidar-compensation", "x"])
     with pytest.raises(UsageError):
         KittiSource(root, SourceOptions(lidar_compensation="imu"))
 
@@ -302,7 +302,7 @@ def test_a_drive_of_frames_4_to_6_is_compensated_from_the_records_it_has(
     none, _ = _errors(root, rec, "none")
     assert (none < 0.01).mean() < 0.97  # the motion it corrects is there
     store = tmp_path / "s"
-    assert main(["ingest", "kitti", str(root), "--store", str(store), "--depth", "velodyne"]) == 0
+    assert main(["ingest", "kitti", str(root), str(store), "--depth", "velodyne"]) == 0
     dom = Store.open(store).domain("kitti")
     assert len(dom) == 3 and dom.attrs["lidar_compensation"] == "ego"
     assert all(int(v) > 1000 for v in dom.frames.column("depth_valid_count").to_pylist())

@@ -462,7 +462,7 @@ def test_cli(tree: tuple[Path, list[Recording]], tmp_path: Path,
     split = tmp_path / "val_scenes.txt"
     split.write_text("scene-0103\n")
     store = str(tmp_path / "store")
-    args = ["ingest", "nuscenes", str(root), "--store", store, "--split-file", str(split)]
+    args = ["ingest", "nuscenes", str(root), store, "--split-file", str(split)]
     assert main(args) == 1
     assert f"frame nuscenes/scene-0103/{cam['token']}, field image" in capsys.readouterr().err
     assert main([*args, "--on-error", "skip", "--overwrite"]) == 0
@@ -571,7 +571,7 @@ def fast_swept(fast_tree: tuple[Path, Recording, World],
     from dstdata.cli import main
 
     store = tmp_path_factory.mktemp("store_sweeps") / "s"
-    assert main(["ingest", "nuscenes", str(fast_tree[0]), "--store", str(store), "--sweeps",
+    assert main(["ingest", "nuscenes", str(fast_tree[0]), str(store), "--sweeps",
                  "--shard-frames", "4"]) == 0
     return open_store(str(store)).domain("nuscenes")
 

@@ -482,7 +482,7 @@ def test_test_fraction_splits_each_sequence_and_no_triplet_crosses_it(
     assert src(root, test_fraction=0.25).plan()[7].split == "train"  # ⌊7.5 + ½⌋ = 8 train
     assert src(root, test_fraction=0.25).plan()[8].split == "test"
     store = tmp_path / "s"
-    assert main(["ingest", "vkitti2", str(root), "--store", str(store), "--split", "clone",
+    assert main(["ingest", "vkitti2", str(root), str(store), "--split", "clone",
                  "--test-fraction", "0.1"]) == 0
     dom = Store.open(store).domain("vkitti2")
     assert dom.attrs["test_fraction"] == 0.1
@@ -497,7 +497,7 @@ def test_test_fraction_splits_each_sequence_and_no_triplet_crosses_it(
     for bad in (0.0, 1.0, -0.1):
         with pytest.raises(UsageError, match="test_fraction"):
             src(root, test_fraction=bad)
-    assert main(["ingest", "kitti", str(root), "--store", str(store), "--test-fraction",
+    assert main(["ingest", "kitti", str(root), str(store), "--test-fraction",
                  "0.1"]) == 2  # a usage error
     assert "option test_fraction (--test-fraction) is not read by this dataset's reader; it " \
         "applies to ['vkitti2']" in capsys.readouterr().err

@@ -188,6 +188,12 @@ def test_live_lease_refused_and_broken_only_as_documented(
             break_lease(store.location, lease_parts("d"), what="domain 'd'")
         assert main(["lease", "break", url, "--domain", "d"]) == 2
         assert "still running" in capsys.readouterr().err
+        # dstdata domains remove: the same rules; --force never overrides a live local writer
+        for force in ([], ["--force"]):
+            assert main(["domains", "remove", url, "d", *force]) == 1
+            (line,) = capsys.readouterr().err.splitlines()
+            assert line.startswith("LeaseHeldError: ") and f"pid {p.pid}" in line
+        assert (tmp_path / "store" / "staging" / "d" / "lease.json").exists()
     finally:
         stop.set()
         p.join(timeout=60)
@@ -198,6 +204,8 @@ def test_live_lease_refused_and_broken_only_as_documented(
     path.write_text(json.dumps({**doc, "host": "elsewhere.example", "pid": 1}))
     with pytest.raises(LeaseHeldError, match=r"another host.*--force"):
         store.domain_writer("d", spec)
+    assert main(["domains", "remove", url, "d"]) == 1
+    assert "another host" in capsys.readouterr().err and path.exists()
     assert main(["lease", "break", url, "--domain", "d"]) == 2
     assert main(["lease", "break", url, "--domain", "d", "--force"]) == 0
     assert "broke the lease" in capsys.readouterr().out
@@ -207,6 +215,24 @@ def test_live_lease_refused_and_broken_only_as_documented(
     for k in writer.pending_shards():
         writer.write_shard(k, [frames[j] for j in spec.shard_range(k)])
     writer.commit()
+    assert validate_store(url, deep=True) == []
+
+    # a live writer of one of its layers (pid 1 of this host, alive) keeps the domain too
+    from dstdata.store.lock import _pid_start
+
+    layer_lease = tmp_path / "store" / "layer-staging" / "d" / "pred" / "x" / "lease.json"
+    layer_lease.parent.mkdir(parents=True)
+    layer_lease.write_text(json.dumps({
+        "host": socket.gethostname(), "pid": 1, "pid_start": _pid_start(1),
+        "started": "2026-01-01T00:00:00+00:00", "what": "domain 'd' layer 'pred/x'"}))
+    assert main(["domains", "remove", url, "d", "--force"]) == 1
+    assert "LeaseHeldError: " in capsys.readouterr().err and "d" in open_store(url).domains
+    layer_lease.write_text(json.dumps({**json.loads(layer_lease.read_text()),
+                                       "host": "elsewhere.example"}))
+    assert main(["domains", "remove", url, "d"]) == 1  # another host's: --force
+    assert main(["domains", "remove", url, "d", "--force"]) == 0
+    assert open_store(url).domains == () and not (tmp_path / "store" / "layer-staging" / "d"
+                                                  ).exists()
     assert validate_store(url, deep=True) == []
 
 

@@ -140,18 +140,18 @@ def test_cli_image_codec(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
     raw = tmp_path / "ddad"
     synthesize("ddad", raw, SynthConfig(frames=2))
     url = str(tmp_path / "s")
-    assert main(["ingest", "ddad", str(raw), "--store", url]) == 0
-    assert main(["ingest", "ddad", str(raw), "--store", url, "--domain", "px",
+    assert main(["ingest", "ddad", str(raw), url]) == 0
+    assert main(["ingest", "ddad", str(raw), url, "--domain", "px",
                  "--image-codec", "lossless"]) == 0
     s = open_store(url)
     assert (s.domain("ddad").codec("image"), s.domain("px").codec("image")) == (
         "source", "zstd-1")
-    assert main(["adjust", url, "--source", "ddad", "--target", "ddad", "--size", "64x96",
-                 "--out", "adj", "--image-codec", "jpeg:80"]) == 0
+    assert main(["adjust", url, "--source", "ddad", "--target", "ddad", "--size", "96x64",
+                 "--into", "adj", "--image-codec", "jpeg:80"]) == 0
     assert open_store(url).domain("adj").codec("image") == "jpeg:80"
     with pytest.raises(SystemExit) as e:
-        main(["adjust", url, "--source", "ddad", "--target", "ddad", "--size", "64x96",
-              "--out", "x", "--image-codec", "jpeg:300"])
+        main(["adjust", url, "--source", "ddad", "--target", "ddad", "--size", "96x64",
+              "--into", "x", "--image-codec", "jpeg:300"])
     assert e.value.code == 2
     assert "jpeg:300" in capsys.readouterr().err
     assert main(["validate", url, "--deep"]) == 0
