@@ -21,6 +21,7 @@ from dstdata.cli_args import (
     ArgParser,
     Renamed,
     add_scheduler,
+    add_size,
     existing_dir,
     existing_file,
     finish_parser,
@@ -35,7 +36,6 @@ from dstdata.cli_args import (
     positive_int,
     run_command,
     show_progress,
-    size_wxh,
 )
 from dstdata.errors import UsageError
 
@@ -157,8 +157,7 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sequences", type=positive_int, default=1, help="number of drives")
     p.add_argument("--seed", type=non_negative_int, default=0,
                    help="seed of the world and the drive")
-    p.add_argument("--size", type=size_wxh, metavar="WxH",
-                   help="image size WxH, e.g. 640x192 (default: the dataset's own)")
+    add_size(p, "image size", default="the dataset's own", example="640x192")
     focal = p.add_mutually_exclusive_group()
     focal.add_argument(
         "--fov-deg", type=open_interval(0, 180, "degrees"),
@@ -338,8 +337,8 @@ def _add_adjust(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--source", required=True, help="domain to adjust")
     p.add_argument("--target", help="domain whose camera (median K) defines the canvas "
                    "(default: none; give --fx --fy --cx --cy)")
-    p.add_argument("--size", required=True, type=size_wxh, metavar="WxH",
-                   help="canvas size WxH, e.g. 960x608 (its aspect must fit the target's)")
+    add_size(p, "canvas size", default="", example="960x608", required=True,
+             reference="the target's frames")
     p.add_argument("--into", "--out", dest="into", required=True, action=Renamed,
                    old=("--out",), metavar="NAME", help="name of the derived domain to write")
     p.add_argument("--method", choices=METHODS, default="fov",
@@ -357,9 +356,6 @@ def _add_adjust(sub: argparse._SubParsersAction) -> None:
         help="lossless: store the adjusted pixels (zstd-1); jpeg:Q: a JPEG of quality Q "
         "(1-100, 4:4:4) per frame",
     )
-    p.add_argument("--force-aspect", action="store_true",
-                   help="accept a --size whose aspect contradicts the target's (stretched "
-                   "pixels); without it such a size is refused")
     p.add_argument("--overwrite", action="store_true", help="replace an existing domain")
     p.set_defaults(handler=_cmd_adjust)
 

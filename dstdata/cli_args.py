@@ -42,6 +42,7 @@ __all__ = [
     "Renamed",
     "add_common",
     "add_scheduler",
+    "add_size",
     "byte_size",
     "deprecated",
     "existing_dir",
@@ -380,6 +381,23 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
             action = copy.copy(action)
             action.option_strings = [o for o in action.option_strings if o not in action.old]
         return super()._format_action_invocation(action)
+
+
+def add_size(p: argparse.ArgumentParser, what: str, *, default: str, example: str,
+             reference: str | None = None, multiple: int = 1, required: bool = False) -> None:
+    """``--size WxH`` (the one size spelling, docs/cli.md) for ``what``; with ``reference``
+    (what its aspect is checked against) also ``--force-aspect``; ``multiple``: 32 for a
+    network's input.  ``default`` says what leaving it out means."""
+    fits = f"; its aspect must fit {reference}" if reference else ""
+    mult = f", multiples of {multiple}" if multiple > 1 else ""
+    p.add_argument("--size", type=size_wxh32 if multiple == 32 else size_wxh, metavar="WxH",
+                   required=required, default=None,
+                   help=f"{what} WxH, width first{mult}, e.g. {example}{fits}"
+                   + ("" if required else f" (default: {default})"))
+    if reference:
+        p.add_argument("--force-aspect", action="store_true",
+                       help=f"accept a --size whose aspect contradicts {reference} (stretched "
+                       "pixels); without it such a size is refused")
 
 
 def deprecated(message: str) -> None:

@@ -68,6 +68,7 @@ from dstdata.cli_args import (
     ArgParser,
     Renamed,
     add_scheduler,
+    add_size,
     byte_size,
     deprecated,
     existing_file,
@@ -81,7 +82,6 @@ from dstdata.cli_args import (
     positive_int,
     run_command,
     show_progress,
-    size_wxh32,
 )
 from dstdata.errors import DstDataError, InvalidValueError, MissingFileError, UsageError
 from dsttrain._version import __version__
@@ -386,11 +386,8 @@ def _build_train(p: argparse.ArgumentParser) -> None:
     length.add_argument("--steps", type=positive_int, default=None,
                         help="optimiser steps in all (default: --epochs)")
     length.add_argument("--epochs", type=positive_int, default=None, help="epochs (default 20)")
-    p.add_argument("--size", default=None, type=size_wxh32, metavar="WxH",
-                   help="training size WxH, multiples of 32, e.g. 640x192; its aspect must fit "
-                   "the domains' canvas (default: the canvas)")
-    p.add_argument("--force-aspect", action="store_true",
-                   help="accept a --size whose aspect contradicts the canvas (stretched pixels)")
+    add_size(p, "training size", default="the canvas", example="640x192", multiple=32,
+             reference="the domains' canvas")
     p.add_argument("--batch", type=positive_int, default=4, help="samples per batch per process")
     p.add_argument("--lr", type=positive_float, default=1e-4, help="Adam learning rate")
     p.add_argument("--lr-drop-epoch", type=non_negative_int, default=15,
@@ -489,11 +486,8 @@ def _build_predict(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", default="last", help="last, or a checkpoint file")
     p.add_argument("--batch", type=positive_int, default=8, help="frames per forward pass")
     p.add_argument("--device", default="cpu", choices=DEVICES, help="cpu or cuda")
-    p.add_argument("--size", default=None, type=size_wxh32, metavar="WxH",
-                   help="network input size WxH, multiples of 32; its aspect must fit the "
-                   "domain's canvas (default: the run's training size)")
-    p.add_argument("--force-aspect", action="store_true",
-                   help="accept a --size whose aspect contradicts the canvas (stretched pixels)")
+    add_size(p, "network input size", default="the run's training size", example="640x192",
+             multiple=32, reference="the domain's canvas")
     p.add_argument("--overwrite", action="store_true", help="replace an existing layer")
     add_scheduler(p)
 
@@ -519,11 +513,8 @@ def _build_train_seg(p: argparse.ArgumentParser) -> None:
                    "array, e.g. A,B")
     p.add_argument("--out", required=True, type=output_dir, metavar="RUN",
                    help="run folder to write")
-    p.add_argument("--size", default=None, type=size_wxh32, metavar="WxH",
-                   help="training size WxH, multiples of 32; its aspect must fit the first "
-                   "domain's canvas (default: the canvas rounded down)")
-    p.add_argument("--force-aspect", action="store_true",
-                   help="accept a --size whose aspect contradicts the canvas (stretched pixels)")
+    add_size(p, "training size", default="the canvas rounded down", example="480x160",
+             multiple=32, reference="the first domain's canvas")
     p.add_argument("--steps", type=positive_int, default=500, help="optimiser steps")
     p.add_argument("--batch", type=positive_int, default=4, help="frames per step")
     p.add_argument("--lr", type=positive_float, default=1e-3, help="Adam learning rate")
