@@ -495,9 +495,8 @@ def _build_predict(p: argparse.ArgumentParser) -> None:
 def _cmd_predict(args: argparse.Namespace) -> int:
     from dsttrain.predict import predict  # local: torch is slow to import
 
-    into = args.into.removeprefix("pred/")
     size = None if args.size is None else (args.size[1], args.size[0])  # (H, W)
-    result = predict(args.run, args.store, args.domain, into, checkpoint=args.checkpoint,
+    result = predict(args.run, args.store, args.domain, args.into, checkpoint=args.checkpoint,
                      batch=args.batch, device=args.device,
                      size=size, overwrite=args.overwrite, progress=show_progress(args),
                      scheduler=args.scheduler, strict_aspect=not args.force_aspect)
