@@ -489,10 +489,11 @@ def run_command(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> 
     ``interrupted`` hint: how to resume)."""
     from dstdata.errors import DstDataError, MissingExtraError, UsageError
 
-    command = parser.prog
+    command, hint = parser.prog, None
     try:
         args = parser.parse_args(argv)
-        command = " ".join(str(getattr(args, "prog", None) or parser.prog).split())
+        command = getattr(args, "prog", None) or parser.prog
+        hint = getattr(args, "interrupted", None)
         logging.basicConfig(level=_log_level(args),
                             format="%(levelname)s %(name)s: %(message)s")
         status: int = args.handler(args)
@@ -511,7 +512,6 @@ def run_command(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> 
         sys.stderr.write(f"{type(err).__name__}: {err}\n")
         return 1
     except KeyboardInterrupt:
-        hint = getattr(locals().get("args"), "interrupted", None)
         sys.stderr.write(f"interrupted: {command} stopped by Ctrl-C"
                          + (f"; {hint}" if hint else "") + "\n")
         return EXIT_INTERRUPTED
