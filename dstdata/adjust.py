@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from dstdata.camera import check_aspect, resize_intrinsics
+from dstdata.camera import check_aspect, check_principal_point, resize_intrinsics
 from dstdata.errors import UsageError
 from dstdata.fov import METHODS, adjust_frame
 from dstdata.scheduler import process_pool
@@ -28,7 +28,7 @@ from dstdata.store.rows import row_frame, row_intrinsics
 from dstdata.store.writer import ShardPipeline
 from dstdata.types import Frame, Intrinsics
 
-__all__ = ["AdjustResult", "adjust_domain", "canvas_from_domain"]
+__all__ = ["AdjustResult", "adjust_domain", "canvas_from_domain", "explicit_canvas"]
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +40,16 @@ class AdjustResult:
     canvas: Intrinsics
     written: int
     unchanged: bool = False
+
+
+def explicit_canvas(fx: float, fy: float, cx: float, cy: float, width: int, height: int, *,
+                    strict_aspect: bool = False, what: str = "--size") -> Intrinsics:
+    """The canvas camera given by hand (``--fx --fy --cx --cy`` at ``width × height``); with
+    ``strict_aspect`` (``dstdata adjust`` unless ``--force-aspect``) a principal point that
+    fits the swapped size far better is a :class:`UsageError`
+    (:func:`dstdata.camera.check_principal_point`)."""
+    check_principal_point((width, height), cx, cy, what=what, force=not strict_aspect)
+    return Intrinsics(fx, fy, cx, cy, width, height)
 
 
 def canvas_from_domain(domain: Domain, width: int, height: int, *,

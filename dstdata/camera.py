@@ -30,6 +30,7 @@ __all__ = [
     "aspect_conflict",
     "backproject",
     "check_aspect",
+    "check_principal_point",
     "crop_intrinsics",
     "equal_fov_crop_size",
     "focal_from_fov",
@@ -85,6 +86,23 @@ def check_aspect(size: tuple[int, int], reference: tuple[int, int], *, what: str
         f"{what} {w}x{h} is {why.replace('the reference', f'{reference_what} {rw}x{rh}')}: "
         f"sizes are WxH, width first (docs/cli.md){swap}"
         + (f" (to stretch the pixels on purpose: {force_flag})" if force_flag else ""))
+
+
+def check_principal_point(size: tuple[int, int], cx: float, cy: float, *, what: str,
+                          force: bool = False) -> None:
+    """:class:`UsageError` (unless ``force``) when the principal point ``(cx, cy)`` sits
+    far nearer the centre of the image with ``size`` ``(W, H)`` swapped than of ``size``
+    itself (less than half the distance): a size written H×W where W×H is meant, for an
+    explicit camera that has no other camera to be checked against."""
+    w, h = size
+    off = abs(cx - (w - 1) / 2) + abs(cy - (h - 1) / 2)
+    swapped = abs(cx - (h - 1) / 2) + abs(cy - (w - 1) / 2)
+    if force or w == h or not 2 * swapped < off:
+        return
+    raise UsageError(
+        f"{what} {w}x{h} puts the principal point ({cx:g}, {cy:g}) {off:.1f} px from the "
+        f"image centre, but only {swapped:.1f} px from the centre of {h}x{w}: sizes are WxH, "
+        f"width first (docs/cli.md); did you mean {h}x{w}? (to keep it: --force-aspect)")
 
 
 def resize_intrinsics(k: Intrinsics, width: int, height: int) -> Intrinsics:

@@ -371,9 +371,8 @@ def _adjust_image_codec(text: str) -> str:
 
 
 def _cmd_adjust(args: argparse.Namespace) -> int:
-    from dstdata.adjust import adjust_domain, canvas_from_domain
+    from dstdata.adjust import adjust_domain, canvas_from_domain, explicit_canvas
     from dstdata.store import open_store
-    from dstdata.types import Intrinsics
 
     width, height = args.size
     store = open_store(args.store)
@@ -384,7 +383,8 @@ def _cmd_adjust(args: argparse.Namespace) -> int:
         canvas = canvas_from_domain(store.domain(args.target), width, height,
                                     strict_aspect=not args.force_aspect)
     elif all(v is not None for v in explicit):
-        canvas = Intrinsics(args.fx, args.fy, args.cx, args.cy, width, height)
+        canvas = explicit_canvas(args.fx, args.fy, args.cx, args.cy, width, height,
+                                 strict_aspect=not args.force_aspect)
     else:
         raise UsageError("the canvas needs --target DOMAIN or all of --fx --fy --cx --cy")
     n = len(store.domain(args.source))

@@ -92,6 +92,13 @@ def test_cli_adjust_and_show(two_domains: Store, tmp_path: Path,
     assert main(["adjust", url, "--source", "src", "--target", "tgt", "--size", "48x80",
                  "--into", "d", "--force-aspect"]) == 0
     assert open_store(url).domain("d").canvas_size == (48, 80)
+    # an explicit camera has no target to compare with: its principal point gives it away
+    explicit = ["--fx", "50", "--fy", "50", "--cx", "39.5", "--cy", "23.5"]
+    assert main(["adjust", url, "--source", "src", "--size", "48x80", "--into", "e",
+                 *explicit]) == 2
+    assert "did you mean 80x48?" in capsys.readouterr().err
+    assert main(["adjust", url, "--source", "src", "--size", "640x192", "--into", "e",
+                 "--fx", "500", "--fy", "500", "--cx", "319.5", "--cy", "40"]) == 0  # a crop
     png = tmp_path / "p.png"
     assert main(["show", url, "--domain", "a", "--index", "2", "--out", str(png)]) == 0
     import cv2
