@@ -30,6 +30,7 @@ import math
 import os
 import re
 import sys
+import textwrap
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, NoReturn, TypeVar
 
@@ -375,6 +376,13 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
         if shown and "default" not in text:
             text += " (default: %(default)s)"
         return text
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        """Descriptions wrapped to the terminal; indented lines (the examples) kept whole."""
+        return "\n".join(
+            indent + line if line.startswith("  ") or not line.strip() else
+            textwrap.fill(line, width, initial_indent=indent, subsequent_indent=indent)
+            for line in text.splitlines())
 
     def _format_action_invocation(self, action: argparse.Action) -> str:
         if isinstance(action, Renamed) and action.old:
