@@ -11,7 +11,7 @@ a Markdown row; docs/experiments.md ("Budget") records the probes behind the exp
 budget.
 
     python bench/budget_probe.py --out /tmp/probe --variant wide-narrow --steps 300 \
-        [--size 64x128] [--canvas 128x64] [--batch 4] [--lr 5e-4] [--lr-drop-at 0.75] \
+        [--size 128x64] [--canvas 128x64] [--batch 4] [--lr 5e-4] [--lr-drop-at 0.75] \
         [--frames 24] [--sequences 3] [--speed 8] [--pose-encoder mobilenetv2] [--seed 0] \
         [--domains mixed|target] [--every 50] [--threads 1] [--tag NAME]
 
@@ -116,7 +116,7 @@ def loss_curve(run: Path) -> list[float]:
 
 
 def main() -> None:
-    from dsttrain.train.config import parse_size
+    from dstdata.cli_args import size_wxh32
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", required=True, type=Path)
@@ -124,7 +124,7 @@ def main() -> None:
     p.add_argument("--frames", type=int, default=24)
     p.add_argument("--sequences", type=int, default=3)
     p.add_argument("--canvas", default=None, help="WxH (default: the variant's canvas)")
-    p.add_argument("--size", default=None, help="network HxW (default: the canvas)")
+    p.add_argument("--size", default=None, help="network WxH, multiples of 32 (default: canvas)")
     p.add_argument("--speed", type=float, default=None, help="ego speed m/s (rig default 8)")
     p.add_argument("--moving", type=int, default=None)
     p.add_argument("--lead-gap", type=float, default=None)
@@ -149,15 +149,14 @@ def main() -> None:
     else:
         w, h = (int(v) for v in args.canvas.lower().split("x"))
     args.canvas = (w, h)
-    size = parse_size(args.size) if args.size else (h, w)
+    size = size_wxh32(args.size)[::-1] if args.size else (h, w)
     import torch
 
     torch.set_num_threads(args.threads)
     from dstdata.store import open_store
-    from dsttrain.train import TrainConfig
     from dsttrain.nets import DepthNet
     from dsttrain.predict import load_depth_net
-    from dsttrain.train import train
+    from dsttrain.train import TrainConfig, train
 
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

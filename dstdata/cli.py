@@ -185,9 +185,11 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:
                    "robin over the three lanes, 2/3)")
     p.add_argument("--lead-gap", type=positive_float, metavar="M",
                    help="a car ahead in the ego's lane, its rear M metres ahead of the camera "
-                   "at the start, at the ego's speed (moves, looks static) plus --lead-faster")
+                   "at the start, at the ego's speed (moves, looks static) plus "
+                   "--lead-faster (default: no lead car)")
     p.add_argument("--lead-faster", type=non_negative_float, default=0.0, metavar="M/S",
-                   help="the lead car drives this much faster than the ego (pulls away)")
+                   help="the lead car drives this much faster than the ego (pulls away; "
+                   "default 0.0)")
     p.add_argument("--truth", action="store_true",
                    help="also write static-scene depth and forward optical flow (vkitti2)")
     p.add_argument("--overwrite", action="store_true", help="replace a non-empty --out")
