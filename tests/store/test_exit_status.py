@@ -3,8 +3,10 @@
 ``pq.read_table(io.BytesIO(data))`` left an Arrow thread releasing Python-owned memory after
 interpreter shutdown had begun: ``terminate called without an active exception``, exit 134,
 in a few percent to half of the runs depending on load.  A fresh interpreter per run is the
-only way to see it, so the script runs 50 times (two at a time) and every run must exit 0
-with an empty stderr.
+only way to see it, so the script runs 16 times (two at a time) and every run must exit 0
+with an empty stderr (the cause itself is guarded deterministically by the second test; 16
+runs were 50 until the suite's time mattered: at the old failure rate, a few percent to
+half, 16 runs still see it with probability 0.4–1).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from pathlib import Path
 
 from dstdata.store import Store
 
-RUNS = 50
+RUNS = 16
 
 SCRIPT = """
 import sys
@@ -36,7 +38,7 @@ def _run(url: str) -> tuple[int, str, str]:
     return p.returncode, p.stdout, p.stderr
 
 
-def test_fifty_fresh_interpreters_exit_cleanly(filled_store: Store) -> None:
+def test_fresh_interpreters_exit_cleanly(filled_store: Store) -> None:
     url = filled_store.url
     expected = f"10 {filled_store.domain('fake').row(3)['frame_key']} "
     with ThreadPoolExecutor(max_workers=2) as pool:
