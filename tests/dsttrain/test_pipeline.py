@@ -184,7 +184,9 @@ def test_the_recipe_end_to_end_on_the_synthetic_world(tmp_path: Path) -> None:
     for name in TABLE_TRAININGS:  # the tables' trainings: one step each (CI time)
         data[name] = {"steps": 1}
     # the smallest nets that exercise every stage (CI time): 64×96 input, MobileNetV2 pose
-    data["train"].update(batch=2, checkpoint_every=1, size="96x64", pose_encoder="mobilenetv2")
+    data["train"].update(batch=2, checkpoint_every=2, size="96x64", pose_encoder="mobilenetv2")
+    data["train_sup"] = {"steps": 2}
+    data["train_self_masked"].update(steps=2)  # a fine-tune: trained twice (masks rerun below)
     data["fit_scale"].update(method="origin")  # a 6-step net is too flat for pairwise slopes
     data["masks"].update(min_road_px=20)
 
@@ -203,12 +205,10 @@ def test_the_recipe_end_to_end_on_the_synthetic_world(tmp_path: Path) -> None:
                               str(run), "--until", "train-self"], env=env,
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     log = run / "train-self" / "log.csv"
+    last = run / "train-self" / "checkpoints" / "last.pt"  # step 2's, renamed into place
     deadline = time.monotonic() + 300
-    while time.monotonic() < deadline and child.poll() is None:
-        if log.is_file() and len(log.read_text().splitlines()) >= 3:  # header + 2 steps
-            time.sleep(0.2)  # the step-2 checkpoint is written right after its log row
-            break
-        time.sleep(0.1)
+    while time.monotonic() < deadline and child.poll() is None and not last.is_file():
+        time.sleep(0.05)
     child.send_signal(signal.SIGKILL)
     child.wait()
     assert load_state(run)["stages"]["train-self"]["status"] == "running"
