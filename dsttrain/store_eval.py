@@ -349,7 +349,8 @@ class EvalResult:
 
         scored = self.domain if self.native_domain is None else \
             f"{self.domain} (native: {self.native_domain})"
-        how = (f"G_dscale = {self.G_dscale:.6g} from {self.scale_file}"
+        how = (f"G_dscale = {self.G_dscale:.6g}"
+               + (f" from {self.scale_file}" if self.scale_file else " (given)")
                if self.G_dscale is not None else
                "per-image median scaling" if self.metrics.scaling == "median" else "scale 1")
         table = metrics_table([MetricsRow(scored, self.layer, self.metrics)], extended=True)

@@ -146,6 +146,15 @@ def test_evaluate_on_a_store_equals_the_npz_form(store: tuple[Store, list[Frame]
     assert sum(int(r["n_pixels"]) for r in rows) == a["n_pixels"]
 
 
+def test_a_given_scale_is_named_as_given_not_as_a_file(store: tuple[Store, list[Frame]]
+                                                       ) -> None:
+    from dsttrain.store_eval import evaluate_store
+
+    s, _ = store
+    md = evaluate_store(s, "src", "pred/a", split="test", scale=21.5).markdown()
+    assert "G_dscale = 21.5 (given)" in md and "from None" not in md
+
+
 def test_cli_errors_name_the_problem(store: tuple[Store, list[Frame]], tmp_path: Path,
                                      capsys: pytest.CaptureFixture[str]) -> None:
     s, _ = store
