@@ -57,6 +57,9 @@ TAG = "transfer"
 ARMS = ("fov+tables", "fov", "fov-nomasks", "naive-crop", "naive-resize")
 DEFAULT_PLAN = ("wide-narrow=fov+tables,fov-nomasks,naive-crop,naive-resize;"
                 "wide-narrow-unequal=fov,naive-crop")
+#: a run "learned" when its network's median-scaled AbsRel on the target's test split is below
+#: this share of the untrained network's (same seed): well below, not within noise
+LEARNED = 0.8
 #: ``[masks] C`` of the ``fov-nomasks`` control: no depth ratio is that far from 1
 NO_MASKS_C = 1e9
 
@@ -148,8 +151,14 @@ def run_arm(world_store: Path, folder: Path, arm: str, budget: Budget,
     if done.is_file():
         return json.loads(done.read_text())
     store = folder / "store"
-    if not store.exists():
-        shutil.copytree(world_store, store)
+    if not store.exists():  # copied whole or not at all (a full disk leaves no half store)
+        part = folder / "store.partial"
+        shutil.rmtree(part, ignore_errors=True)
+        try:
+            shutil.copytree(world_store, part)
+        except (OSError, shutil.Error) as exc:
+            raise SystemExit(f"copying the world's store into {folder}: {exc}") from None
+        part.rename(store)
     config = folder / "config.toml"
     config.write_text(arm_config(store, arm, budget, canvas, seed))
     env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
@@ -269,15 +278,27 @@ def _get(d: Any, *keys: str) -> Any:
     return d
 
 
-def aggregate(runs: dict[str, dict[str, dict[int, Any]]], untrained: dict[str, list[float]],
+def aggregate(runs: dict[str, dict[str, dict[int, Any]]],
+              untrained: dict[str, dict[int, float]],
               cues: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """Every table's cells (mean ± std over seeds) from the runs
     (``runs[variant][arm][seed]``)."""
-    tables: dict[str, Any] = {"table1": [], "transfer": [], "table3": [], "masks": []}
+    tables: dict[str, Any] = {"table1": [], "transfer": [], "table3": [], "masks": [],
+                              "per_seed": []}
     for variant, arms in runs.items():
         for arm, seeds in arms.items():
             recs = [seeds[s] for s in sorted(seeds)]
             m = [r["metrics"] for r in recs]
+            for seed, x in zip(sorted(seeds), m, strict=True):
+                t, o = x.get("transfer") or {}, x.get("oracle") or {}
+                norm = t.get("AbsRel_norm")
+                tables["per_seed"].append({
+                    "variant": variant, "arm": arm, "seed": seed, "AbsRel": t.get("AbsRel"),
+                    "AbsRel_norm": norm, "G_over_oracle": (t["G_dscale"] / o["G_dscale"]
+                                                           if o.get("G_dscale") else None),
+                    "untrained_AbsRel_norm": untrained[variant].get(seed),
+                    "learned": norm is not None
+                    and norm < LEARNED * untrained[variant].get(seed, 0.0)})
             g = [_get(x, "transfer", "G_dscale") for x in m]
             go = [_get(x, "oracle", "G_dscale") for x in m]
             ratio = [a / b if a and b else None for a, b in zip(g, go, strict=True)]
@@ -286,6 +307,8 @@ def aggregate(runs: dict[str, dict[str, dict[int, Any]]], untrained: dict[str, l
                 "variant": variant, "arm": arm, "seeds": sorted(seeds),
                 "road_cue_ratio": cues[variant][method]["ratio"],
                 "G": mean_std(g), "oracle_G": mean_std(go), "G_over_oracle": mean_std(ratio),
+                "abs_log_G_over_oracle": mean_std([abs(math.log(x)) if x else None
+                                                   for x in ratio]),
                 "AbsRel": mean_std([_get(x, "transfer", "AbsRel") for x in m]),
                 "AbsRel_norm": mean_std([_get(x, "transfer", "AbsRel_norm") for x in m]),
                 "scale_ratio": mean_std([_get(x, "transfer", "scale_ratio") for x in m]),
@@ -295,7 +318,7 @@ def aggregate(runs: dict[str, dict[str, dict[int, Any]]], untrained: dict[str, l
                 t1 = [x[0] for x in rows]
                 tables["table1"].append({
                     "variant": variant, "seeds": sorted(seeds),
-                    "untrained_AbsRel_norm": mean_std(list(untrained[variant])),
+                    "untrained_AbsRel_norm": mean_std(list(untrained[variant].values())),
                     "dst_AbsRel": mean_std([_get(x, "dst", "AbsRel") for x in t1]),
                     "dst_AbsRel_norm": mean_std([_get(x, "dst", "AbsRel_norm") for x in t1]),
                     "dst_scale_ratio": mean_std([_get(x, "dst", "scale_ratio") for x in t1]),
@@ -318,7 +341,8 @@ def aggregate(runs: dict[str, dict[str, dict[int, Any]]], untrained: dict[str, l
                 for role in ("target", "source"):
                     sc = [next((v for k, v in r["masks"].items()
                                 if k.startswith(f"{role}_on_")), None) for r in recs]
-                    for key in ("precision", "recall", "flagged", "moving", "static_flagged"):
+                    for key in ("precision", "recall", "recall_judged", "flagged", "moving",
+                                "judged_moving", "static_flagged", "iou"):
                         row[f"{role}_{key}"] = mean_std([_get(s, key) for s in sc])
                 row["AbsRel"] = mean_std([_get(x, "transfer", "AbsRel") for x in m])
                 row["AbsRel_norm"] = mean_std([_get(x, "transfer", "AbsRel_norm") for x in m])
@@ -340,10 +364,11 @@ def markdown(tables: dict[str, Any]) -> str:
              "\n### One G for both domains: the method and ablations A (naive-crop), "
              "B (naive-resize)\n",
              _md(["variant", "arm", "seeds", "road cue fy·h ratio", "G (source test)",
-                  "oracle G (target test)", "G / oracle", "target ↓AbsRel",
-                  "target ↓AbsRel_norm", "target scale_ratio"],
+                  "oracle G (target test)", "G / oracle", "↓abs ln(G / oracle)",
+                  "target ↓AbsRel", "target ↓AbsRel_norm", "target scale_ratio"],
                  [[r["variant"], r["arm"], str(len(r["seeds"])), f"{r['road_cue_ratio']:.3f}",
                    fmt(r["G"], ".2f"), fmt(r["oracle_G"], ".2f"), fmt(r["G_over_oracle"]),
+                   fmt(r["abs_log_G_over_oracle"]),
                    fmt(r["AbsRel"]), fmt(r["AbsRel_norm"]), fmt(r["scale_ratio"])]
                   for r in tables["transfer"]]),
              "\n### Table 3 analogue: G_dscale on each domain's test split\n",
@@ -354,14 +379,28 @@ def markdown(tables: dict[str, Any]) -> str:
                   for r in tables["table3"]]),
              "\n### Local-motion masks: per vehicle sighting, and the target with / without\n",
              _md(["variant", "arm", "seeds", "masked", "target precision", "target recall",
-                  "source precision", "source recall", "target ↓AbsRel", "target ↓AbsRel_norm",
+                  "target recall ≥ 20 px", "source precision", "source recall",
+                  "source recall ≥ 20 px", "target ↓AbsRel", "target ↓AbsRel_norm",
                   "G / oracle"],
                  [[r["variant"], r["arm"], str(len(r["seeds"])), "yes" if r["masked"] else "no",
                    fmt(r["target_precision"], ".2f"), fmt(r["target_recall"], ".2f"),
+                   fmt(r["target_recall_judged"], ".2f"),
                    fmt(r["source_precision"], ".2f"), fmt(r["source_recall"], ".2f"),
+                   fmt(r["source_recall_judged"], ".2f"),
                    fmt(r["AbsRel"]), fmt(r["AbsRel_norm"]), fmt(r["G_over_oracle"])]
                   for r in tables["masks"]])]
+    parts += ["\n### Per seed: the target test split (did the method's network learn?)\n",
+              _md(["variant", "arm", "seed", "untrained ↓AbsRel_norm", "↓AbsRel_norm",
+                   "learned", "G / oracle", "↓AbsRel"],
+                  [[r["variant"], r["arm"], str(r["seed"]),
+                    _num(r["untrained_AbsRel_norm"]), _num(r["AbsRel_norm"]),
+                    "yes" if r["learned"] else "no", _num(r["G_over_oracle"]),
+                    _num(r["AbsRel"])] for r in tables["per_seed"]])]
     return "".join(parts)
+
+
+def _num(x: float | None, spec: str = ".3f") -> str:
+    return "–" if x is None else format(x, spec)
 
 
 # ----------------------------------------------------------------------------- main
@@ -416,8 +455,8 @@ def main() -> None:
         worlds[variant] = write_demo_store(args.out / variant / "world", frames=budget.frames,
                                            variant=variant)
         cues[variant] = {m: road_cue_ratio(v, m) for m in ("fov", "naive-crop", "naive-resize")}
-        untrained[variant] = [untrained_abs_rel_norm(worlds[variant], budget, v.canvas, s)
-                              for s in seeds]
+        untrained[variant] = {s: untrained_abs_rel_norm(worlds[variant], budget, v.canvas, s)
+                              for s in seeds}
         print(f"world {variant}: ready; untrained AbsRel_norm {untrained[variant]}", flush=True)
     work = [(variant, arm, seed) for seed in seeds for variant, arms in plan.items()
             for arm in arms]
@@ -457,7 +496,9 @@ def main() -> None:
                "jobs": args.jobs, "threads": args.threads,
                "variants": {v: {"description": get_variant(v).description,
                                 "canvas": list(get_variant(v).canvas), "road_cue": cues[v],
-                                "untrained_AbsRel_norm": untrained[v]} for v in plan},
+                                "untrained_AbsRel_norm": {str(s): x for s, x in
+                                                          untrained[v].items()}}
+                         for v in plan},
                "wall_seconds": wall, "cpu_seconds": cpu,
                "runs": {v: {a: {str(s): r for s, r in sorted(x.items())} for a, x in arms.items()}
                         for v, arms in runs.items()},
