@@ -3,10 +3,18 @@
 from __future__ import annotations
 
 import os
+import signal
 import uuid
 from pathlib import Path
 
 import pytest
+
+# A shell without job control starts background jobs with SIGINT ignored, and children inherit
+# that across exec: then no process the tests start can be stopped by Ctrl-C, and the Ctrl-C
+# tests (exit 130, one line) hang or see exit 0.  Handling SIGINT here (Python's default
+# handler) makes every child start with the default disposition again.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 from dstdata.store import Store, create_store, write_frames
 from dstdata.testing import make_frames
