@@ -192,8 +192,7 @@ def _load(path: Path) -> Any:
     return json.loads(path.read_text()) if path.is_file() else None
 
 
-def untrained_abs_rel_norm(store: Path, budget: Budget, canvas: tuple[int, int], seed: int
-                           ) -> float:
+def untrained_abs_rel_norm(store: Path, canvas: tuple[int, int], seed: int) -> float:
     """Median-scaled AbsRel (cap 80 m) of a randomly initialised depth network (the
     trainings' architecture, ``torch.manual_seed(seed)``) on the target's test split (the
     native target is rendered at the canvas size: what ``target_on_target`` holds)."""
@@ -455,7 +454,7 @@ def main() -> None:
         worlds[variant] = write_demo_store(args.out / variant / "world", frames=budget.frames,
                                            variant=variant)
         cues[variant] = {m: road_cue_ratio(v, m) for m in ("fov", "naive-crop", "naive-resize")}
-        untrained[variant] = {s: untrained_abs_rel_norm(worlds[variant], budget, v.canvas, s)
+        untrained[variant] = {s: untrained_abs_rel_norm(worlds[variant], v.canvas, s)
                               for s in seeds}
         print(f"world {variant}: ready; untrained AbsRel_norm {untrained[variant]}", flush=True)
     work = [(variant, arm, seed) for seed in seeds for variant, arms in plan.items()
